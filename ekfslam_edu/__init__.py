@@ -1,0 +1,19 @@
+"""ekfslam_edu — EKF-SLAM with known data association, taught step by step.
+
+The modules follow the course (see ``shared`` design notes in the README):
+
+- :mod:`ekfslam_edu.geometry`    angle wrapping, SE(2)/SE(3) helpers
+- :mod:`ekfslam_edu.motion`      odometry step (eq. 1-4) with its Jacobians
+- :mod:`ekfslam_edu.measurement` range-bearing model (eq. 9-13, 16-20) with its Jacobians
+- :mod:`ekfslam_edu.slam`        :class:`EKFSLAM`, the efficient filter
+- :mod:`ekfslam_edu.textbook`    the literal full-matrix filter (teaching and test oracle)
+- :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS and chi-square bounds
+
+Importing the package has no side effects; submodules are imported on use.
+"""
+
+__version__ = "0.1.0"
+
+from ekfslam_edu.slam import EKFSLAM, UpdateResult  # noqa: E402  (the public face)
+
+__all__ = ["EKFSLAM", "UpdateResult", "__version__"]

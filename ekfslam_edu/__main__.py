@@ -1,0 +1,41 @@
+"""Command line: ``python -m ekfslam_edu {run,simulate,bench,consistency} …``.
+
+Each subcommand lives in the module that holds its idea and parses its own arguments, so
+``python -m ekfslam_edu run --help`` shows that command's options.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "run": ("ekfslam_edu.pipeline", "EKF-SLAM on a recorded run: frames → ArUco → filter, summary and figure"),
+    "simulate": ("ekfslam_edu.simulate", "regenerate a recorded run (the bundled data/room is seed 0)"),
+    "bench": ("ekfslam_edu.bench", "per-step time of the textbook filter vs EKFSLAM vs one copy of Σ"),
+    "consistency": ("ekfslam_edu.monte_carlo", "NEES/NIS over Monte Carlo runs of the pure-model simulation"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: python -m ekfslam_edu COMMAND [options]", "", "commands:"]
+    lines += [f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += ["", "python -m ekfslam_edu COMMAND --help shows a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return int(module.cli(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

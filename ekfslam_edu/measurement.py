@@ -1,0 +1,90 @@
+"""The range-bearing observation of a floor marker: eq. 9-13 and 16-20.
+
+A landmark ``m = (m_x, m_y)`` is seen from the robot pose ``ξ = (x, y, θ)`` as ``z = (r, φ)``.
+Every model returns its value and its Jacobians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu._validate import finite_array, finite_scalar, nonnegative_scalar
+from ekfslam_edu.geometry import wrap_angle
+
+#: Ranges below this (metres) are rejected: the bearing of a landmark under the robot is undefined.
+MIN_RANGE = 1e-9
+
+
+def range_bearing(x, y):
+    """eq. 9: a marker at ``(x, y)`` in the robot frame → ``r = √(x²+y²)``, ``φ = atan2(y, x)``."""
+    x = finite_scalar(x, "x")
+    y = finite_scalar(y, "y")
+    r = float(np.hypot(x, y))
+    if r < MIN_RANGE:
+        raise ValueError("the marker is at the robot's origin: range is zero and the bearing undefined")
+    return r, float(np.arctan2(y, x))
+
+
+def observe(pose, landmark):
+    """Predicted observation ``ẑ = h(ξ, m)`` (eq. 12, 16) and its Jacobian ``H_ν`` (eq. 13).
+
+    Returns
+    -------
+    z_hat : (2,) ndarray
+        ``[√q, atan2(δ_y, δ_x) - θ]`` with ``δ = m - (x, y)``, ``q = δᵀδ``; bearing wrapped to (-π, π].
+    H_nu : (2, 5) ndarray
+        ``∂h/∂[x, y, θ, m_x, m_y]`` =
+        ``(1/q) [[-√q δ_x, -√q δ_y, 0, √q δ_x, √q δ_y], [δ_y, -δ_x, -q, -δ_y, δ_x]]``.
+    """
+    x, y, theta = finite_array(pose, "pose", (3,))
+    mx, my = finite_array(landmark, "landmark", (2,))
+    dx, dy = mx - x, my - y
+    q = dx * dx + dy * dy
+    if q < MIN_RANGE ** 2:
+        raise ValueError("landmark coincides with the robot position: range is zero, h is not differentiable")
+    r = np.sqrt(q)
+    z_hat = np.array([r, wrap_angle(np.arctan2(dy, dx) - theta)])
+    H_nu = np.array([[-dx / r, -dy / r, 0.0, dx / r, dy / r],
+                     [dy / q, -dx / q, -1.0, -dy / q, dx / q]])
+    return z_hat, H_nu
+
+
+def measurement_noise(r, phi, k_r, k_phi, sigma_r_min=0.0, sigma_phi_min=0.0) -> np.ndarray:
+    """Measurement noise ``Q = diag(σ_r², σ_φ²)``: eq. 10 with optional floors.
+
+    ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ |φ|, σ_φ,min)``. With both floors 0 this is eq. 10
+    exactly — and then ``σ_φ = 0`` for a marker straight ahead (φ = 0): the filter would treat that
+    bearing as perfect. The floors exist to prevent this overconfidence.
+    """
+    r = finite_scalar(r, "r")
+    if r <= 0:
+        raise ValueError(f"r must be > 0, got {r}")
+    phi = finite_scalar(phi, "phi")
+    k_r = nonnegative_scalar(k_r, "k_r")
+    k_phi = nonnegative_scalar(k_phi, "k_phi")
+    sigma_r_min = nonnegative_scalar(sigma_r_min, "sigma_r_min")
+    sigma_phi_min = nonnegative_scalar(sigma_phi_min, "sigma_phi_min")
+    sigma_r = max(k_r * r, sigma_r_min)
+    sigma_phi = max(k_phi * abs(phi), sigma_phi_min)
+    return np.diag([sigma_r ** 2, sigma_phi ** 2])
+
+
+def inverse_observe(pose, r, phi):
+    """New landmark from one observation (eq. 17-19): ``m = g(ξ, z)`` with ``G_p = ∂g/∂ξ``, ``G_z = ∂g/∂z``.
+
+    ``m = [x + r cos(θ+φ), y + r sin(θ+φ)]``.
+    The landmark covariance is then ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` and its cross-covariance with
+    the old state ``Σ_mx = G_p Σ_ξ,·`` (eq. 20).
+    """
+    x, y, theta = finite_array(pose, "pose", (3,))
+    r = finite_scalar(r, "r")
+    if r <= 0:
+        raise ValueError(f"r must be > 0, got {r}")
+    phi = finite_scalar(phi, "phi")
+    c, s = np.cos(theta + phi), np.sin(theta + phi)
+    landmark = np.array([x + r * c, y + r * s])
+    G_p = np.array([[1.0, 0.0, -r * s],
+                    [0.0, 1.0, r * c]])
+    G_z = np.array([[c, -r * s],
+                    [s, r * c]])
+    return landmark, G_p, G_z
