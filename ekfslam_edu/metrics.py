@@ -13,23 +13,38 @@ import numpy as np
 from ekfslam_edu.geometry import wrap_angle
 
 
+def _paired(estimated, truth, min_cols: int, what: str):
+    """Both arrays as floats of one shape ``(…, ≥min_cols)``, finite and non-empty, else a named error."""
+    est = np.asarray(estimated, dtype=float)
+    tru = np.asarray(truth, dtype=float)
+    if est.shape != tru.shape:
+        raise ValueError(f"{what}: estimated has shape {est.shape}, truth {tru.shape}; they must match")
+    if est.ndim == 0 or est.shape[-1] < min_cols or est.size == 0:
+        raise ValueError(f"{what} needs arrays of shape (N, {min_cols}+), got {est.shape}")
+    for name, arr in (("estimated", est), ("truth", tru)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{what}: {name} contains NaN or inf")
+    return est, tru
+
+
 def position_rmse(estimated, truth) -> float:
     """Root-mean-square Euclidean error of ``(N, ≥2)`` positions (only x, y are used)."""
-    e = np.asarray(estimated, dtype=float)[..., :2] - np.asarray(truth, dtype=float)[..., :2]
-    if e.size == 0:
-        raise ValueError("position_rmse needs at least one position")
+    est, tru = _paired(estimated, truth, 2, "position_rmse")
+    e = est[..., :2] - tru[..., :2]
     return float(np.sqrt(np.mean(np.sum(e * e, axis=-1))))
 
 
 def heading_rmse(estimated, truth) -> float:
     """RMS of the wrapped heading error of ``(N, 3)`` poses, in radians."""
-    d = wrap_angle(np.asarray(estimated, dtype=float)[..., 2] - np.asarray(truth, dtype=float)[..., 2])
+    est, tru = _paired(estimated, truth, 3, "heading_rmse")
+    d = wrap_angle(est[..., 2] - tru[..., 2])
     return float(np.sqrt(np.mean(np.square(d))))
 
 
 def pose_error(estimated, truth) -> np.ndarray:
     """``estimated - truth`` for poses with the heading difference wrapped."""
-    e = np.asarray(estimated, dtype=float) - np.asarray(truth, dtype=float)
+    est, tru = _paired(estimated, truth, 3, "pose_error")
+    e = est - tru
     e[..., 2] = wrap_angle(e[..., 2])
     return e
 
@@ -38,6 +53,8 @@ def nees(error, cov) -> float:
     """Normalised estimation error squared ``eᵀ Σ⁻¹ e`` (χ² with dim(e) dof for a consistent filter)."""
     error = np.asarray(error, dtype=float).reshape(-1)
     cov = np.asarray(cov, dtype=float)
+    if not (np.all(np.isfinite(error)) and np.all(np.isfinite(cov))):
+        raise ValueError("NEES/NIS: error and cov must be finite (found NaN or inf)")
     if cov.shape != (error.size, error.size):
         raise ValueError(f"cov must be {error.size}x{error.size}, got {cov.shape}")
     try:
