@@ -118,7 +118,13 @@ class EKFSLAM:
         self._cov[:3, :3] = pose_cov
         self._n = POSE_DIM          # active state dimension
         self._slots: dict[int, int] = {}   # marker id -> landmark slot (0, 1, …) in order first seen
-        self._scratch = np.empty((size, size))  # reused for the rank-2 product: no n² allocation per update
+        self._scratch = None                    # n x n work space, only for the Joseph form
+        self._set_row_buffer(size)
+
+    def _set_row_buffer(self, size: int) -> None:
+        # row blocks of about 512 kB: they stay in cache while the rank-2 update streams over Σ once
+        self._block_rows = max(16, min(size, (1 << 16) // max(size, 1)))
+        self._row_buffer = np.empty((self._block_rows, size))
 
     # ------------------------------------------------------------ read-only views (copies)
     @property
@@ -235,14 +241,35 @@ class EKFSLAM:
         K = np.linalg.solve(L.T, W.T).T                  # n x 2
         mu[:n] += K @ nu
         mu[2] = wrap_angle(mu[2])
-        view = P[:n, :n]
-        tmp = self._scratch[:n, :n]
         if self.joseph:
-            self._joseph(view, tmp, K, H_nu, cols, Q)
+            self._joseph(P[:n, :n], self._joseph_scratch(n), K, H_nu, cols, Q)
         else:
-            np.matmul(W, W.T, out=tmp)                   # rank-2, exactly symmetric
-            view -= tmp
+            self._subtract_rank2(P, W, n)                # Σ ← Σ - K S Kᵀ = Σ - W Wᵀ
         return UpdateResult(marker_id, False, True, z, z_hat, nu, S, nis)
+
+    def _subtract_rank2(self, P, W, n) -> None:
+        """``P[:n, :n] -= W Wᵀ`` in one cache-friendly pass that keeps ``P`` exactly symmetric.
+
+        A single ``W @ W.T`` would write an n x n temporary and read it back (and a rank-2 matrix
+        product is a poor case for BLAS). Instead, blocks of rows small enough to stay in cache: for
+        rows ``s:e`` only the columns from ``s`` on are computed and subtracted, and the part below the
+        diagonal block is mirrored from the part above it — so the result is symmetric bit for bit.
+        """
+        rows = self._block_rows
+        Wt = np.ascontiguousarray(W.T)
+        buf = self._row_buffer
+        for s in range(0, n, rows):
+            e = min(n, s + rows)
+            block = P[s:e, s:n]
+            prod = buf[: e - s, : n - s]
+            np.matmul(W[s:e], Wt[:, s:n], out=prod)
+            block -= prod
+            P[e:n, s:e] = block[:, e - s:].T
+
+    def _joseph_scratch(self, n) -> np.ndarray:
+        if self._scratch is None or self._scratch.shape[0] < n:
+            self._scratch = np.empty((self._cov.shape[0], self._cov.shape[0]))
+        return self._scratch[:n, :n]
 
     @staticmethod
     def _joseph(P, tmp, K, H_nu, cols, Q) -> None:
@@ -282,4 +309,5 @@ class EKFSLAM:
         n = self._n
         mu[:n] = self._mu[:n]
         P[:n, :n] = self._cov[:n, :n]
-        self._mu, self._cov, self._scratch = mu, P, np.empty((new, new))
+        self._mu, self._cov, self._scratch = mu, P, None
+        self._set_row_buffer(new)

@@ -1,0 +1,106 @@
+"""``python -m ekfslam_edu bench``: what the block form buys, measured.
+
+For maps of N landmarks, the time of one step (one ``predict`` and one ``update`` of a known landmark)
+of :class:`~ekfslam_edu.textbook.TextbookEKFSLAM` (full matrices, O(n³)) and of
+:class:`~ekfslam_edu.slam.EKFSLAM` (block form, O(n²)), their ratio, and the EKFSLAM step as a multiple
+of one copy of Σ into a preallocated buffer — the memory traffic any update that changes all of Σ must
+pay at least. Times are the median of repeated steps on the same filter (the map size stays N).
+Ratios, not absolute times, are what carries over to another machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from ekfslam_edu import measurement
+from ekfslam_edu.slam import EKFSLAM
+from ekfslam_edu.textbook import TextbookEKFSLAM
+
+PARAMS = dict(wheelbase=0.3, k=0.05, k_r=0.02, k_phi=0.05, sigma_r_min=0.01, sigma_phi_min=0.01)
+DEFAULT_SIZES = (10, 50, 200, 500, 1000)
+TARGET_N, TARGET_SPEEDUP, TARGET_FLOOR_MULTIPLE = 500, 30.0, 3.0
+
+
+def build_filters(n_landmarks: int, seed: int = 0):
+    """Both filters with the same ``n_landmarks``-landmark map (seeded), ready for repeated steps."""
+    rng = np.random.default_rng(seed)
+    fast = EKFSLAM(pose_cov=np.diag([1e-4, 1e-4, 1e-5]), capacity=n_landmarks, **PARAMS)
+    book = TextbookEKFSLAM(pose_cov=np.diag([1e-4, 1e-4, 1e-5]), **PARAMS)
+    for mid in range(n_landmarks):
+        r, phi = rng.uniform(0.5, 5.0), rng.uniform(-np.pi, np.pi)
+        fast.update(mid, r, phi)
+        book.update(mid, r, phi)
+    return fast, book
+
+
+def _median_time(step, min_repeats: int, min_seconds: float) -> float:
+    times = []
+    start = time.perf_counter()
+    while len(times) < min_repeats or time.perf_counter() - start < min_seconds:
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+        if len(times) >= 10_000:
+            break
+    return float(np.median(times))
+
+
+def _step(f, marker_id: int):
+    """One predict + one update of a known landmark, measured at its predicted value (the map size stays)."""
+    i = 3 + 2 * list(f.landmarks).index(marker_id)     # the landmark's rows, looked up once
+
+    def run():
+        f.predict(0.010, 0.012)
+        mean = f.mean
+        z, _ = measurement.observe(mean[:3], mean[i:i + 2])
+        f.update(marker_id, z[0] + 1e-3, z[1])
+    return run
+
+
+def benchmark(sizes=DEFAULT_SIZES, seed: int = 0, min_repeats: int = 3, min_seconds: float = 0.3):
+    """Rows of ``dict(N, n, textbook, ekfslam, copy, speedup, floor_multiple)``; times in seconds."""
+    rows = []
+    for N in sizes:
+        fast, book = build_filters(int(N), seed)
+        n = fast.state_dim
+        src, dst = fast.cov, np.empty((n, n))
+        t_copy = _median_time(lambda: np.copyto(dst, src), max(min_repeats, 20), min_seconds)
+        t_fast = _median_time(_step(fast, N // 2), max(min_repeats, 20), min_seconds)
+        t_book = _median_time(_step(book, N // 2), min_repeats, min_seconds if N <= 200 else 0.0)
+        rows.append(dict(N=int(N), n=n, textbook=t_book, ekfslam=t_fast, copy=t_copy,
+                         speedup=t_book / t_fast, floor_multiple=t_fast / t_copy))
+    return rows
+
+
+def format_table(rows) -> str:
+    head = f"{'N':>6} {'state':>6} {'textbook ms':>12} {'EKFSLAM ms':>11} {'Σ copy ms':>10} {'speedup':>8} {'× copy':>7}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['N']:>6} {r['n']:>6} {1e3 * r['textbook']:>12.3f} {1e3 * r['ekfslam']:>11.3f} "
+                     f"{1e3 * r['copy']:>10.3f} {r['speedup']:>7.1f}× {r['floor_multiple']:>6.2f}×")
+    return "\n".join(lines)
+
+
+def cli(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ekfslam_edu bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(DEFAULT_SIZES), help="landmark counts N")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--min-seconds", type=float, default=0.3, help="time budget per measurement")
+    args = parser.parse_args(argv)
+    if any(s < 1 for s in args.sizes):
+        parser.error("--sizes must be positive landmark counts")
+    rows = benchmark(args.sizes, seed=args.seed, min_seconds=args.min_seconds)
+    print("one step = one predict + one update of a known landmark (median)")
+    print(format_table(rows))
+    target = [r for r in rows if r["N"] == TARGET_N]
+    if target:
+        r = target[0]
+        ok_speed = r["speedup"] >= TARGET_SPEEDUP
+        ok_floor = r["floor_multiple"] <= TARGET_FLOOR_MULTIPLE
+        print(f"\nat N = {TARGET_N}: {r['speedup']:.1f}× faster than textbook (target ≥ {TARGET_SPEEDUP:.0f}×: "
+              f"{'met' if ok_speed else 'NOT met'}), {r['floor_multiple']:.2f}× one Σ copy "
+              f"(target ≤ {TARGET_FLOOR_MULTIPLE:.0f}×: {'met' if ok_floor else 'NOT met'})")
+    return 0
