@@ -1,0 +1,110 @@
+"""Checks for notebook 01 (the motion model, eq. 1-4).
+
+The learner writes ``odometry_step(pose, ds_l, ds_r, b) -> (new_pose, G_xi, G_u)``;
+:func:`check_odometry_step` compares it with :func:`ekfslam_edu.motion.odometry_step` on seeded
+inputs (including a heading that crosses ±π) and names the typical mistakes it recognises.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu import motion
+from ekfslam_edu.exercises import ExerciseFailed, call, expect_close, passed
+from ekfslam_edu.geometry import wrap_angle
+
+
+def compare(got, expected, what: str, inputs: str, hints=(), atol: float = 1e-9) -> None:
+    """Like :func:`expect_close`, but first test ``got`` against known wrong answers.
+
+    ``hints`` is a sequence of ``(wrong_answer, explanation)``; when ``got`` matches a wrong answer the
+    failure message carries its explanation instead of a bare number.
+    """
+    expected = np.asarray(expected, dtype=float)
+    try:
+        g = np.asarray(got, dtype=float)
+    except (TypeError, ValueError):
+        g = None
+    if g is not None and g.shape == expected.shape and np.all(np.isfinite(g)) \
+            and np.allclose(g, expected, atol=atol, rtol=1e-7):
+        return
+    if g is not None:
+        for wrong, why in hints:
+            wrong = np.asarray(wrong, dtype=float)
+            if wrong.shape == g.shape and np.allclose(g, wrong, atol=atol, rtol=1e-7):
+                raise ExerciseFailed(f"{what} for {inputs}: {why}")
+    expect_close(got, expected, what, inputs=inputs, atol=atol)
+
+
+def unpack(out, n: int, names: str, func_name: str):
+    """The learner's function must return a tuple of ``n`` things."""
+    if not isinstance(out, (tuple, list)) or len(out) != n:
+        raise ExerciseFailed(f"{func_name} must return a tuple ({names}), got {type(out).__name__}"
+                             + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else ""))
+    return out
+
+
+def odometry_cases():
+    """Seeded inputs ``(pose, ds_l, ds_r, b)``: straight, turning, on the spot, across ±π, random."""
+    cases = [
+        (np.array([0.0, 0.0, 0.0]), 0.10, 0.10, 0.30),
+        (np.array([1.0, 2.0, 0.5]), 0.08, 0.12, 0.30),
+        (np.array([0.3, -0.2, 1.0]), -0.05, 0.05, 0.25),
+        (np.array([-0.5, 0.3, 3.1]), 0.05, 0.15, 0.25),     # θ + Δθ = 3.5 > π: must wrap
+    ]
+    rng = np.random.default_rng(101)
+    for _ in range(4):
+        pose = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi)])
+        cases.append((pose, float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-0.2, 0.2)),
+                      float(rng.uniform(0.15, 0.5))))
+    return cases
+
+
+def _pose_hints(pose, ds_l, ds_r, b, expected):
+    x, y, th = pose
+    ds, dth = 0.5 * (ds_r + ds_l), (ds_r - ds_l) / b
+    return [
+        (np.array([*expected[:2], th + dth]),
+         "the heading is right only modulo 2π — wrap it to (-π, π] with geometry.wrap_angle"),
+        (np.array([x + ds * np.cos(th), y + ds * np.sin(th), wrap_angle(th + dth)]),
+         "you moved along θ; the chord of the arc points along θ + Δθ/2 (eq. 1)"),
+        (np.array([x + ds * np.cos(th + dth), y + ds * np.sin(th + dth), wrap_angle(th + dth)]),
+         "you moved along the new heading θ + Δθ; the chord points along θ + Δθ/2 (eq. 1)"),
+        (np.array([x + ds * np.cos(th - dth / 2), y + ds * np.sin(th - dth / 2), wrap_angle(th - dth)]),
+         "Δθ has the wrong sign: Δθ = (Δs_r − Δs_l)/b, a faster right wheel turns the robot left"),
+        (np.array([x + 2 * ds * np.cos(th + dth / 2), y + 2 * ds * np.sin(th + dth / 2), wrap_angle(th + dth)]),
+         "Δs is the mean of the two wheels, (Δs_r + Δs_l)/2, not their sum"),
+    ]
+
+
+def check_odometry_step(func) -> None:
+    """Check ``func(pose, ds_l, ds_r, b) -> (new_pose, G_xi, G_u)`` against eq. 1, 3 and 4."""
+    for pose, ds_l, ds_r, b in odometry_cases():
+        inputs = f"pose={np.round(pose, 3).tolist()}, ds_l={ds_l:.3f}, ds_r={ds_r:.3f}, b={b:.3f}"
+        out = unpack(call(func, pose.copy(), ds_l, ds_r, b, name="odometry_step"), 3,
+                     "new_pose, G_xi, G_u", "odometry_step")
+        exp_pose, exp_Gxi, exp_Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        compare(out[0], exp_pose, "new_pose (eq. 1)", inputs, _pose_hints(pose, ds_l, ds_r, b, exp_pose))
+        compare(out[1], exp_Gxi, "G_xi = ∂ξ'/∂ξ (eq. 3)", inputs,
+                [(exp_Gxi.T, "G_ξ is transposed: row i is the derivative of output i")])
+        compare(out[2], exp_Gu, "G_u = ∂ξ'/∂u (eq. 4)", inputs,
+                [(exp_Gu[:, ::-1], "the columns are swapped: u = [Δs_r, Δs_l], right wheel first (eq. 4)"),
+                 (exp_Gu.T, "G_u is transposed: it is 3×2, rows (x, y, θ), columns (Δs_r, Δs_l)"),
+                 (-exp_Gu, "G_u has the wrong sign")])
+    passed(f"odometry_step matches eq. 1, 3, 4 on {len(odometry_cases())} seeded cases (including a heading across ±π)")
+
+
+def check_wheel_displacements(func) -> None:
+    """Check ``func(delta_ticks_l, delta_ticks_r, k_l, k_r) -> (ds_l, ds_r)``: ``Δs = k · Δe``."""
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        e_l, e_r = (int(v) for v in rng.integers(-400, 400, 2))
+        k_l, k_r = (float(v) for v in rng.uniform(1e-4, 5e-4, 2))
+        inputs = f"Δe_l={e_l}, Δe_r={e_r}, k_l={k_l:.3e}, k_r={k_r:.3e}"
+        out = unpack(call(func, e_l, e_r, k_l, k_r, name="wheel_displacements"), 2, "ds_l, ds_r",
+                     "wheel_displacements")
+        exp = np.array(motion.wheel_displacements(e_l, e_r, k_l, k_r))
+        compare(np.array(out, dtype=float), exp, "(ds_l, ds_r)", inputs,
+                [(exp[::-1], "left and right are swapped"),
+                 (np.array([k_r * e_l, k_l * e_r]), "each wheel needs its own factor: Δs_l = k_l Δe_l, Δs_r = k_r Δe_r")])
+    passed("wheel_displacements: Δs_l/r = k_l/r · Δe_l/r on 5 seeded cases")

@@ -1,0 +1,78 @@
+"""Checks for notebook 02 (prediction in the augmented state, eq. 5-8).
+
+The learner writes the *block* prediction of the covariance,
+``predict_covariance(cov, G_xi, G_u, sigma_u) -> new_cov``, touching only the robot block and the
+robot-map cross-covariance. :func:`check_predict_covariance` compares it with the literal full-matrix
+form ``G_t Σ G_tᵀ + F_xᵀ R F_x`` of :mod:`ekfslam_edu.textbook` on seeded states.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu import motion, textbook
+from ekfslam_edu.exercises import ExerciseFailed, call, passed
+from ekfslam_edu.exercises.ch01_motion import compare
+
+
+def random_state_cov(n_landmarks: int, rng) -> np.ndarray:
+    """A seeded, well-conditioned, fully correlated SPD covariance of size ``3 + 2 n_landmarks``."""
+    n = 3 + 2 * n_landmarks
+    A = rng.normal(size=(n, n)) * 0.1
+    return A @ A.T + 0.01 * np.eye(n)
+
+
+def full_matrix_prediction(cov, G_xi, G_u, sigma_u) -> np.ndarray:
+    """eq. 6-8 literally: ``G_t = I + F_xᵀ (G_ξ − I) F_x``, ``Σ' = G_t Σ G_tᵀ + F_xᵀ (G_u Σ_u G_uᵀ) F_x``."""
+    n = cov.shape[0]
+    F_x = textbook.projection_F_x(n)
+    G_t = np.eye(n) + F_x.T @ (G_xi - np.eye(3)) @ F_x
+    return G_t @ cov @ G_t.T + F_x.T @ (G_u @ sigma_u @ G_u.T) @ F_x
+
+
+def prediction_cases():
+    rng = np.random.default_rng(202)
+    cases = []
+    for n_landmarks, (ds_l, ds_r) in zip((0, 1, 3, 6), ((0.1, 0.12), (0.05, -0.02), (0.2, 0.18), (0.0, 0.07))):
+        cov = random_state_cov(n_landmarks, rng)
+        pose = np.array([*rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi)])
+        _, G_xi, G_u = motion.odometry_step(pose, ds_l, ds_r, 0.3)
+        sigma_u = motion.control_covariance(ds_l, ds_r, 0.1)
+        cases.append((cov, G_xi, G_u, sigma_u))
+    return cases
+
+
+def check_predict_covariance(func) -> None:
+    """Check ``func(cov, G_xi, G_u, sigma_u) -> new_cov`` against the full-matrix eq. 8."""
+    cases = prediction_cases()
+    for cov, G_xi, G_u, sigma_u in cases:
+        n = cov.shape[0]
+        inputs = f"a {n}×{n} state covariance ({(n - 3) // 2} landmarks)"
+        original = cov.copy()
+        got = call(func, cov.copy(), G_xi.copy(), G_u.copy(), sigma_u.copy(), name="predict_covariance")
+        if got is None:
+            raise ExerciseFailed("predict_covariance returned None: return the new covariance matrix")
+        expected = full_matrix_prediction(original, G_xi, G_u, sigma_u)
+        R = G_u @ sigma_u @ G_u.T
+        robot_only = original.copy()
+        robot_only[:3, :3] = expected[:3, :3]
+        one_sided = robot_only.copy()
+        one_sided[:3, 3:] = expected[:3, 3:]
+        wrong_cross = expected.copy()
+        wrong_cross[:3, 3:] = G_xi.T @ original[:3, 3:]
+        wrong_cross[3:, :3] = wrong_cross[:3, 3:].T
+        no_noise = expected.copy()
+        no_noise[:3, :3] -= R
+        hints = [
+            (robot_only, "only the robot block changed — the robot–map cross-covariance Σ_ξm must become "
+                         "G_ξ Σ_ξm (and Σ_mξ its transpose)"),
+            (one_sided, "Σ_ξm was updated but Σ_mξ was not: the result is not symmetric; set Σ_mξ = Σ_ξmᵀ"),
+            (wrong_cross, "the cross-covariance used G_ξᵀ; it is G_ξ Σ_ξm (rows of G_ξ act on the robot rows)"),
+            (no_noise, "the motion noise is missing: add G_u Σ_u G_uᵀ to the robot block (eq. 7, 8)"),
+        ]
+        if n > 3 and np.shape(got) == (3, 3):
+            raise ExerciseFailed(f"predict_covariance for {inputs}: you returned only the 3×3 robot block; "
+                                 f"return the whole {n}×{n} state covariance")
+        compare(got, expected, "the predicted covariance (eq. 8)", inputs, hints, atol=1e-12)
+    passed(f"predict_covariance equals the full-matrix G_t Σ G_tᵀ + F_xᵀ R F_x on {len(cases)} seeded states "
+           f"(up to {max(c[0].shape[0] for c in cases)}×{max(c[0].shape[0] for c in cases)})")

@@ -1,0 +1,130 @@
+"""Checks for notebook 04 (the measurement update, eq. 11-16).
+
+Two exercises:
+
+- ``observe(pose, landmark) -> (z_hat, H_nu)``: the range-bearing model ``h`` (eq. 12, 16) and its
+  Jacobian ``H_ν`` (eq. 13), compared with :func:`ekfslam_edu.measurement.observe`;
+- ``ekf_update(mean, cov, index, z, Q) -> (mean, cov)``: one EKF update with a known landmark
+  (eq. 14-15), compared with the literal filter :class:`ekfslam_edu.textbook.TextbookEKFSLAM`,
+  including an observation whose bearing innovation crosses ±π.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu import measurement, textbook
+from ekfslam_edu.exercises import ExerciseFailed, call, passed
+from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.exercises.ch02_prediction import random_state_cov
+from ekfslam_edu.geometry import wrap_angle
+
+
+def observe_cases():
+    cases = [
+        (np.array([0.0, 0.0, 0.0]), np.array([2.0, 1.0])),
+        (np.array([1.0, -1.0, np.pi / 2]), np.array([1.0, 1.5])),      # straight ahead
+        (np.array([0.0, 0.0, 3.0]), np.array([-1.0, -0.5])),           # atan2 − θ = −5.68: must wrap
+        (np.array([0.5, 0.5, -3.0]), np.array([-1.0, 0.8])),           # atan2 − θ = +5.7: must wrap
+    ]
+    rng = np.random.default_rng(404)
+    for _ in range(4):
+        pose = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi)])
+        cases.append((pose, pose[:2] + rng.uniform(0.3, 2.5) * np.array([np.cos(a := rng.uniform(-np.pi, np.pi)),
+                                                                           np.sin(a)])))
+    return cases
+
+
+def check_observe(func) -> None:
+    """Check ``func(pose, landmark) -> (z_hat, H_nu)`` against eq. 12, 13, 16."""
+    cases = observe_cases()
+    for pose, lm in cases:
+        inputs = f"pose={np.round(pose, 3).tolist()}, landmark={np.round(lm, 3).tolist()}"
+        z_hat, H_nu = unpack(call(func, pose.copy(), lm.copy(), name="observe"), 2, "z_hat, H_nu", "observe")
+        exp_z, exp_H = measurement.observe(pose, lm)
+        dx, dy = lm - pose[:2]
+        raw = np.array([exp_z[0], np.arctan2(dy, dx) - pose[2]])
+        compare(z_hat, exp_z, "z_hat = h(ξ, m) (eq. 12)", inputs, [
+            (raw, "the bearing is right only modulo 2π — wrap atan2(δ_y, δ_x) − θ to (-π, π] with wrap_angle"),
+            (np.array([exp_z[0], np.arctan2(dy, dx)]), "the bearing is measured from the robot's heading: subtract θ"),
+            (np.array([exp_z[0] ** 2, exp_z[1]]), "the range is √q, not q = δᵀδ"),
+            (exp_z[::-1], "z is ordered (r, φ): range first"),
+        ])
+        H_wrong_theta = exp_H.copy()
+        H_wrong_theta[1, 2] = 1.0
+        compare(H_nu, exp_H, "H_nu = ∂h/∂[x, y, θ, m_x, m_y] (eq. 13)", inputs, [
+            (exp_H.T, "H_ν is transposed: it is 2×5, one row per measurement component"),
+            (H_wrong_theta, "∂φ/∂θ = −1: turning the robot left moves the marker to the right in its view"),
+            (-exp_H, "H_ν has the wrong sign: ∂r/∂m = δ/√q points from the robot to the landmark"),
+        ])
+    passed(f"observe matches h and H_ν (eq. 12, 13, 16) on {len(cases)} seeded cases (two bearings wrap)")
+
+
+# ------------------------------------------------------------------ the update
+def _reference(mean, cov, index, z, Q):
+    """The literal filter of Table 10.1 on the given state."""
+    f = textbook.TextbookEKFSLAM(pose=mean[:3], wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
+    f.mean = mean.copy()
+    f.cov = cov.copy()
+    f.landmark_ids = list(range((mean.size - 3) // 2))
+    f.update((index - 3) // 2, float(z[0]), float(z[1]), Q=Q)
+    return f.mean, f.cov
+
+
+def _variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0):
+    """A wrong update the learner may have written (for the hints)."""
+    z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
+    n = mean.size
+    H = H_nu @ textbook.projection_F_i(n, index)
+    S = H @ cov @ H.T + (Q if add_Q else 0.0)
+    K = cov @ H.T @ np.linalg.inv(S)
+    nu = sign * (np.asarray(z, dtype=float) - z_hat)
+    if wrap:
+        nu[1] = wrap_angle(nu[1])
+    new_mean = mean + K @ nu
+    new_mean[2] = wrap_angle(new_mean[2])
+    return new_mean, (np.eye(n) - K @ H) @ cov
+
+
+def update_cases():
+    rng = np.random.default_rng(405)
+    cases = []
+    for n_lm, j in ((1, 0), (3, 1), (5, 4)):
+        cov = random_state_cov(n_lm, rng) * 0.1
+        mean = np.concatenate([[*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)], rng.uniform(-3, 3, 2 * n_lm)])
+        index = 3 + 2 * j
+        z_hat, _ = measurement.observe(mean[:3], mean[index:index + 2])
+        z = z_hat + rng.normal(0, [0.05, 0.05])
+        cases.append((mean, cov, index, np.array([z[0], wrap_angle(z[1])]), np.diag([0.05 ** 2, 0.03 ** 2])))
+    # a marker straight behind: predicted bearing just below +π, measured just above −π
+    mean = np.array([0.0, 0.0, 0.0, -2.0, 0.02, 1.0, 1.0])
+    cov = np.diag([0.01, 0.01, 0.004, 0.02, 0.02, 0.03, 0.03])
+    cases.append((mean, cov, 3, np.array([2.01, -np.pi + 0.01]), np.diag([0.05 ** 2, 0.03 ** 2])))
+    return cases
+
+
+def check_update(func) -> None:
+    """Check ``func(mean, cov, index, z, Q) -> (mean, cov)`` (eq. 14-15) against the textbook filter."""
+    cases = update_cases()
+    for mean, cov, index, z, Q in cases:
+        n = mean.size
+        inputs = f"a {n}-dim state, landmark at index {index}, z=({z[0]:.3f}, {z[1]:.3f})"
+        out = unpack(call(func, mean.copy(), cov.copy(), index, z.copy(), Q.copy(), name="ekf_update"), 2,
+                     "mean, cov", "ekf_update")
+        exp_mean, exp_cov = _reference(mean, cov, index, z, Q)
+        unwrapped = _variant(mean, cov, index, z, Q, wrap=False)
+        no_Q = _variant(mean, cov, index, z, Q, add_Q=False)
+        flipped = _variant(mean, cov, index, z, Q, sign=-1.0)
+        compare(out[0], exp_mean, "the updated mean (eq. 15)", inputs, [
+            (unwrapped[0], "the bearing innovation φ − φ̂ was not wrapped: near ±π it is off by 2π and drags "
+                           "the whole state (wrap it with wrap_angle)"),
+            (no_Q[0], "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
+            (flipped[0], "the innovation is ν = z − ẑ, not ẑ − z"),
+        ], atol=1e-8)
+        compare(out[1], exp_cov, "the updated covariance (eq. 15)", inputs, [
+            (no_Q[1], "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
+            (cov, "the covariance did not change: Σ ← (I − K H) Σ"),
+        ], atol=1e-8)
+        if not np.allclose(np.asarray(out[1]), np.asarray(out[1]).T, atol=1e-9):
+            raise ExerciseFailed(f"the updated covariance for {inputs} is not symmetric")
+    passed(f"ekf_update matches the textbook EKF on {len(cases)} seeded updates (one bearing innovation across ±π)")

@@ -1,0 +1,196 @@
+"""Checks and the experiment for notebook 05 (new landmarks, eq. 17-20).
+
+Exercises:
+
+- ``inverse_observe(pose, r, phi) -> (m, G_p, G_z)`` (eq. 17-19), compared with
+  :func:`ekfslam_edu.measurement.inverse_observe`;
+- ``augment(mean, cov, r, phi, Q) -> (mean, cov)`` (eq. 17-20), compared with the literal filter
+  :class:`ekfslam_edu.textbook.TextbookEKFSLAM` adding a new landmark.
+
+Experiment: :class:`NoCrossCovarianceEKFSLAM` is the filter with one "harmless" simplification — a new
+landmark starts uncorrelated with the robot and the map (``Σ_mx = 0``) — and
+:func:`mapping_experiment` runs it against the correct filter on a seeded simulated room to show the
+overconfident map this produces.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu import measurement, metrics, motion, textbook
+from ekfslam_edu.exercises import call, passed
+from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.exercises.ch02_prediction import random_state_cov
+from ekfslam_edu.geometry import wrap_angle
+from ekfslam_edu.slam import EKFSLAM
+
+
+def inverse_cases():
+    cases = [(np.array([0.0, 0.0, 0.0]), 1.0, 0.0), (np.array([1.0, 2.0, np.pi / 2]), 1.5, 0.4),
+             (np.array([-1.0, 0.5, 3.0]), 2.0, 0.5)]
+    rng = np.random.default_rng(505)
+    for _ in range(4):
+        cases.append((np.array([*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi)]),
+                      float(rng.uniform(0.3, 3.0)), float(rng.uniform(-1.2, 1.2))))
+    return cases
+
+
+def check_inverse_observe(func) -> None:
+    """Check ``func(pose, r, phi) -> (m, G_p, G_z)`` against eq. 17-19."""
+    cases = inverse_cases()
+    for pose, r, phi in cases:
+        inputs = f"pose={np.round(pose, 3).tolist()}, r={r:.3f}, φ={phi:.3f}"
+        m, G_p, G_z = unpack(call(func, pose.copy(), r, phi, name="inverse_observe"), 3, "m, G_p, G_z",
+                             "inverse_observe")
+        exp_m, exp_Gp, exp_Gz = measurement.inverse_observe(pose, r, phi)
+        x, y, th = pose
+        compare(m, exp_m, "m = g(ξ, z) (eq. 17)", inputs, [
+            (np.array([x + r * np.cos(phi), y + r * np.sin(phi)]),
+             "the bearing is relative to the robot: the landmark lies along θ + φ, not φ"),
+            (np.array([x + r * np.cos(th - phi), y + r * np.sin(th - phi)]), "use θ + φ, not θ − φ"),
+        ])
+        compare(G_p, exp_Gp, "G_p = ∂g/∂ξ (eq. 18)", inputs, [
+            (exp_Gp[:, :2], "G_p is 2×3: the landmark also depends on the heading θ"),
+        ])
+        compare(G_z, exp_Gz, "G_z = ∂g/∂(r, φ) (eq. 19)", inputs, [
+            (exp_Gz[:, ::-1], "the columns are swapped: z = (r, φ), range first"),
+            (exp_Gz.T, "G_z is transposed: rows are (m_x, m_y), columns (r, φ)"),
+        ])
+    passed(f"inverse_observe matches eq. 17-19 on {len(cases)} seeded cases")
+
+
+def _reference_augment(mean, cov, r, phi, Q):
+    f = textbook.TextbookEKFSLAM(pose=mean[:3], wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
+    f.mean, f.cov = mean.copy(), cov.copy()
+    f.landmark_ids = list(range((mean.size - 3) // 2))
+    f.update(10_000, r, phi, Q=Q)
+    return f.mean, f.cov
+
+
+def check_augment(func) -> None:
+    """Check ``func(mean, cov, r, phi, Q) -> (mean, cov)`` (eq. 17-20) against the textbook filter."""
+    rng = np.random.default_rng(506)
+    count = 0
+    for n_lm in (0, 1, 4):
+        cov = random_state_cov(n_lm, rng) * 0.1
+        mean = np.concatenate([[*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)], rng.uniform(-3, 3, 2 * n_lm)])
+        r, phi = float(rng.uniform(0.5, 2.5)), float(rng.uniform(-1, 1))
+        Q = np.diag([(0.05 * r) ** 2, 0.02 ** 2])
+        n = mean.size
+        inputs = f"a {n}-dim state, z=({r:.3f}, {phi:.3f})"
+        new_mean, new_cov = unpack(call(func, mean.copy(), cov.copy(), r, phi, Q.copy(), name="augment"), 2,
+                                   "mean, cov", "augment")
+        exp_mean, exp_cov = _reference_augment(mean, cov, r, phi, Q)
+        _, G_p, G_z = measurement.inverse_observe(mean[:3], r, phi)
+        no_cross = exp_cov.copy()
+        no_cross[n:, :n] = 0.0
+        no_cross[:n, n:] = 0.0
+        robot_only = exp_cov.copy()
+        robot_only[n:, 3:n] = 0.0
+        robot_only[3:n, n:] = 0.0
+        no_pose = exp_cov.copy()
+        no_pose[n:, n:] = G_z @ Q @ G_z.T
+        no_meas = exp_cov.copy()
+        no_meas[n:, n:] = G_p @ cov[:3, :3] @ G_p.T
+        compare(new_mean, exp_mean, "the augmented mean (eq. 17)", inputs)
+        compare(new_cov, exp_cov, "the augmented covariance (eq. 18-20)", inputs, [
+            (no_cross, "the new landmark has no cross-covariance Σ_mx with the old state; it must be "
+                       "G_p Σ_ξ,· — the landmark was placed from an uncertain robot pose"),
+            (robot_only, "Σ_mx is only filled in for the robot columns: the robot is correlated with the map, "
+                         "so the new landmark is too — use G_p times the robot's whole rows Σ_ξ,·"),
+            (no_pose, "Σ_m misses G_p Σ_ξ G_pᵀ: the robot's own uncertainty carries into the landmark"),
+            (no_meas, "Σ_m misses G_z Q G_zᵀ: the measurement noise carries into the landmark"),
+        ], atol=1e-12)
+        count += 1
+    passed(f"augment matches eq. 17-20 on {count} seeded states (0, 1 and 4 landmarks before)")
+
+
+# ------------------------------------------------------------------ the experiment
+class NoCrossCovarianceEKFSLAM(EKFSLAM):
+    """EKF-SLAM that (wrongly) starts every new landmark uncorrelated: ``Σ_mx = 0`` on augmentation.
+
+    Everything else — including ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` — is the correct filter.
+    """
+
+    def update(self, marker_id, r, phi, Q=None):
+        result = super().update(marker_id, r, phi, Q)
+        if result.new_landmark:
+            i = self.index(marker_id)
+            self._cov[i:i + 2, :i] = 0.0
+            self._cov[:i, i:i + 2] = 0.0
+        return result
+
+
+def room_landmarks(n: int = 10, radius: float = 2.0, seed: int = 0) -> dict[int, np.ndarray]:
+    """``n`` markers scattered around a circle of ``radius`` (seeded)."""
+    rng = np.random.default_rng(seed)
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(-0.2, 0.2, n)
+    rad = radius + rng.uniform(-0.6, 0.6, n)
+    return {100 + i: np.array([rad[i] * np.cos(ang[i]), rad[i] * np.sin(ang[i])]) for i in range(n)}
+
+
+def simulate_mapping(filter_cls=EKFSLAM, seed: int = 0, steps: int = 300, *, landmarks=None, k: float = 0.08,
+                     wheelbase: float = 0.3, max_range: float = 1.8, fov: float = np.pi / 3,
+                     sigma_r: float = 0.03, sigma_phi: float = 0.02, observe_every: int = 3):
+    """Drive a seeded circle among ``landmarks``, feeding noisy odometry and range-bearing to ``filter_cls``.
+
+    The true wheel displacements are noisy versions of the commanded ones (``N(Δs, (kΔs)²)``, the
+    filter's own model); observations use ``Q = diag(σ_r², σ_φ²)`` with the same values in the
+    filter (a consistent setting: only the filter's algebra differs between runs).
+
+    Returns
+    -------
+    dict with ``truth`` (steps+1, 3), ``estimate`` (steps+1, 3), ``pose_nees`` (steps+1,),
+    ``landmark_errors`` {id: (2,)} and ``landmark_nees`` {id: float} at the end, and the filter.
+    """
+    landmarks = room_landmarks() if landmarks is None else landmarks
+    rng = np.random.default_rng(seed)
+    slam = filter_cls(pose=(0.0, -2.0 + 0.0, 0.0), wheelbase=wheelbase, k=k, k_r=0.0, k_phi=0.0,
+                      sigma_r_min=sigma_r, sigma_phi_min=sigma_phi)
+    true = np.array([0.0, -2.0, 0.0])
+    # commanded: a circle of radius ~1.6 m through the room, 0.05 m per step
+    ds_cmd = 0.05
+    dth = 2 * np.pi / 200
+    cmd_r, cmd_l = ds_cmd + dth * wheelbase / 2, ds_cmd - dth * wheelbase / 2
+    truth, est, pnees = [true.copy()], [slam.pose], [0.0]
+    for step in range(steps):
+        ds_r = cmd_r * (1 + k * rng.standard_normal())
+        ds_l = cmd_l * (1 + k * rng.standard_normal())
+        true = motion.odometry_step(true, ds_l, ds_r, wheelbase)[0]
+        slam.predict(cmd_l, cmd_r)
+        if step % observe_every == 0:
+            for mid, m in landmarks.items():
+                z, _ = measurement.observe(true, m)
+                if 0.2 < z[0] < max_range and abs(z[1]) < fov:
+                    r = z[0] + sigma_r * rng.standard_normal()
+                    phi = wrap_angle(z[1] + sigma_phi * rng.standard_normal())
+                    slam.update(mid, r, phi)
+        truth.append(true.copy())
+        est.append(slam.pose)
+        e = metrics.pose_error(slam.pose, true)
+        pnees.append(metrics.nees(e, slam.pose_cov + 1e-15 * np.eye(3)))
+    lm_err, lm_nees = {}, {}
+    for mid, m_hat in slam.landmarks.items():
+        e = m_hat - landmarks[mid]
+        lm_err[mid] = e
+        lm_nees[mid] = metrics.nees(e, slam.landmark_cov(mid))
+    return {"truth": np.array(truth), "estimate": np.array(est), "pose_nees": np.array(pnees),
+            "landmark_errors": lm_err, "landmark_nees": lm_nees, "filter": slam, "landmarks": landmarks}
+
+
+def mapping_experiment(runs: int = 20, seed: int = 0, **kwargs):
+    """Monte Carlo of :func:`simulate_mapping` for the correct and the no-cross-covariance filter.
+
+    Returns ``{name: {"landmark_nees": (runs, n_lm), "pose_nees": (runs, steps+1)}}`` for
+    ``"correct"`` and ``"no cross-covariance"``; both filters see identical noise in each run.
+    """
+    out = {}
+    for name, cls in (("correct", EKFSLAM), ("no cross-covariance", NoCrossCovarianceEKFSLAM)):
+        lm, pose = [], []
+        for i in range(runs):
+            res = simulate_mapping(cls, seed=seed + i, **kwargs)
+            ids = sorted(res["landmark_nees"])
+            lm.append([res["landmark_nees"][j] for j in ids])
+            pose.append(res["pose_nees"])
+        out[name] = {"landmark_nees": np.array(lm), "pose_nees": np.array(pose)}
+    return out

@@ -1,0 +1,260 @@
+"""The notebook checks of chapters 01, 02, 04, 05 pass the package's own functions and catch typical mistakes."""
+
+import numpy as np
+import pytest
+
+from ekfslam_edu import measurement, motion, textbook
+from ekfslam_edu.exercises import ExerciseFailed
+from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization
+from ekfslam_edu.geometry import wrap_angle
+
+
+def fails(check, func, *fragments):
+    with pytest.raises(ExerciseFailed) as info:
+        check(func)
+    msg = str(info.value)
+    for f in fragments:
+        assert f in msg, msg
+    return msg
+
+
+# ------------------------------------------------------------------ chapter 01
+def test_ch01_passes_package(capsys):
+    ch01_motion.check_odometry_step(motion.odometry_step)
+    ch01_motion.check_wheel_displacements(motion.wheel_displacements)
+    assert capsys.readouterr().out.count("✓") == 2
+
+
+def test_ch01_swapped_G_u_columns():
+    def learner(pose, ds_l, ds_r, b):
+        p, Gx, Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        return p, Gx, Gu[:, ::-1]
+    fails(ch01_motion.check_odometry_step, learner, "G_u", "columns are swapped")
+
+
+def test_ch01_transposed_G_xi():
+    def learner(pose, ds_l, ds_r, b):
+        p, Gx, Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        return p, Gx.T, Gu
+    fails(ch01_motion.check_odometry_step, learner, "G_xi", "transposed")
+
+
+def test_ch01_unwrapped_heading_and_wrong_chord():
+    def unwrapped(pose, ds_l, ds_r, b):
+        p, Gx, Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        p[2] = pose[2] + (ds_r - ds_l) / b
+        return p, Gx, Gu
+    fails(ch01_motion.check_odometry_step, unwrapped, "modulo 2π", "wrap_angle")
+
+    def along_theta(pose, ds_l, ds_r, b):
+        x, y, th = pose
+        ds, dth = (ds_r + ds_l) / 2, (ds_r - ds_l) / b
+        _, Gx, Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        return np.array([x + ds * np.cos(th), y + ds * np.sin(th), wrap_angle(th + dth)]), Gx, Gu
+    fails(ch01_motion.check_odometry_step, along_theta, "θ + Δθ/2")
+
+
+def test_ch01_bad_return_and_crash_are_reported():
+    fails(ch01_motion.check_odometry_step, lambda *a: motion.odometry_step(*a)[0], "must return a tuple")
+    fails(ch01_motion.check_odometry_step, lambda *a: 1 / 0, "ZeroDivisionError")
+    fails(ch01_motion.check_wheel_displacements, lambda el, er, kl, kr: (kr * el, kl * er), "own factor")
+
+
+# ------------------------------------------------------------------ chapter 02
+def block_prediction(cov, G_xi, G_u, sigma_u):
+    out = cov.copy()
+    out[:3, :3] = G_xi @ cov[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T
+    out[:3, 3:] = G_xi @ cov[:3, 3:]
+    out[3:, :3] = out[:3, 3:].T
+    return out
+
+
+def test_ch02_passes_block_form_and_textbook(capsys):
+    ch02_prediction.check_predict_covariance(block_prediction)
+    ch02_prediction.check_predict_covariance(ch02_prediction.full_matrix_prediction)
+    assert capsys.readouterr().out.count("✓") == 2
+
+
+def test_ch02_full_matrix_helper_matches_textbook_filter():
+    f = textbook.TextbookEKFSLAM(pose=(0.1, 0.2, 0.3), wheelbase=0.3, k=0.1, k_r=0.01, k_phi=0.01)
+    rng = np.random.default_rng(0)
+    f.mean = np.concatenate([f.mean, [1.0, 1.0, 2.0, -1.0]])
+    f.cov = ch02_prediction.random_state_cov(2, rng)
+    f.landmark_ids = [1, 2]
+    cov0, pose0 = f.cov.copy(), f.pose
+    f.predict(0.1, 0.13)
+    _, G_xi, G_u = motion.odometry_step(pose0, 0.1, 0.13, 0.3)
+    expected = ch02_prediction.full_matrix_prediction(cov0, G_xi, G_u, motion.control_covariance(0.1, 0.13, 0.1))
+    np.testing.assert_allclose(f.cov, expected, atol=1e-14)
+
+
+def test_ch02_forgotten_cross_covariance():
+    def learner(cov, G_xi, G_u, sigma_u):
+        out = cov.copy()
+        out[:3, :3] = G_xi @ cov[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T
+        return out
+    fails(ch02_prediction.check_predict_covariance, learner, "cross-covariance", "G_ξ Σ_ξm")
+
+
+def test_ch02_one_sided_and_transposed_and_noise_free():
+    def one_sided(cov, G_xi, G_u, sigma_u):
+        out = block_prediction(cov, G_xi, G_u, sigma_u)
+        out[3:, :3] = cov[3:, :3]
+        return out
+    fails(ch02_prediction.check_predict_covariance, one_sided, "not symmetric")
+
+    def transposed(cov, G_xi, G_u, sigma_u):
+        return block_prediction(cov, G_xi.T, G_u, sigma_u)
+    with pytest.raises(ExerciseFailed):
+        ch02_prediction.check_predict_covariance(transposed)
+
+    def noise_free(cov, G_xi, G_u, sigma_u):
+        return block_prediction(cov, G_xi, G_u, 0 * sigma_u)
+    fails(ch02_prediction.check_predict_covariance, noise_free, "G_u Σ_u G_uᵀ")
+    fails(ch02_prediction.check_predict_covariance, lambda c, *a: block_prediction(c, *a)[:3, :3], "robot block")
+    fails(ch02_prediction.check_predict_covariance, lambda *a: None, "returned None")
+
+
+# ------------------------------------------------------------------ chapter 04
+def test_ch04_passes_package(capsys):
+    ch04_update.check_observe(measurement.observe)
+
+    def ekf_update(mean, cov, index, z, Q):
+        z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
+        H = H_nu @ textbook.projection_F_i(mean.size, index)
+        S = H @ cov @ H.T + Q
+        K = cov @ H.T @ np.linalg.inv(S)
+        nu = z - z_hat
+        nu[1] = wrap_angle(nu[1])
+        mean = mean + K @ nu
+        mean[2] = wrap_angle(mean[2])
+        return mean, (np.eye(mean.size) - K @ H) @ cov
+
+    ch04_update.check_update(ekf_update)
+    assert capsys.readouterr().out.count("✓") == 2
+
+
+def test_ch04_transposed_H_and_unwrapped_bearing():
+    fails(ch04_update.check_observe, lambda p, m: (measurement.observe(p, m)[0], measurement.observe(p, m)[1].T),
+          "H_nu", "transposed")
+
+    def unwrapped(pose, lm):
+        z, H = measurement.observe(pose, lm)
+        d = lm - pose[:2]
+        return np.array([z[0], np.arctan2(d[1], d[0]) - pose[2]]), H
+    fails(ch04_update.check_observe, unwrapped, "modulo 2π")
+
+    def wrong_theta(pose, lm):
+        z, H = measurement.observe(pose, lm)
+        H = H.copy()
+        H[1, 2] = 1.0
+        return z, H
+    fails(ch04_update.check_observe, wrong_theta, "∂φ/∂θ = −1")
+
+
+def test_ch04_unwrapped_innovation_is_caught():
+    def learner(mean, cov, index, z, Q):
+        z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
+        H = H_nu @ textbook.projection_F_i(mean.size, index)
+        K = cov @ H.T @ np.linalg.inv(H @ cov @ H.T + Q)
+        mean = mean + K @ (z - z_hat)            # no wrap
+        mean[2] = wrap_angle(mean[2])
+        return mean, (np.eye(mean.size) - K @ H) @ cov
+    fails(ch04_update.check_update, learner, "not wrapped", "2π")
+
+
+def test_ch04_missing_Q_is_caught():
+    def learner(mean, cov, index, z, Q):
+        z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
+        H = H_nu @ textbook.projection_F_i(mean.size, index)
+        K = cov @ H.T @ np.linalg.inv(H @ cov @ H.T)
+        nu = z - z_hat
+        nu[1] = wrap_angle(nu[1])
+        mean = mean + K @ nu
+        mean[2] = wrap_angle(mean[2])
+        return mean, (np.eye(mean.size) - K @ H) @ cov
+    fails(ch04_update.check_update, learner, "Q is missing")
+
+
+# ------------------------------------------------------------------ chapter 05
+def augment_correct(mean, cov, r, phi, Q):
+    m, G_p, G_z = measurement.inverse_observe(mean[:3], r, phi)
+    n = mean.size
+    cross = G_p @ cov[:3, :]
+    out = np.zeros((n + 2, n + 2))
+    out[:n, :n] = cov
+    out[n:, :n] = cross
+    out[:n, n:] = cross.T
+    out[n:, n:] = G_p @ cov[:3, :3] @ G_p.T + G_z @ Q @ G_z.T
+    return np.concatenate([mean, m]), out
+
+
+def test_ch05_passes_package(capsys):
+    ch05_initialization.check_inverse_observe(measurement.inverse_observe)
+    ch05_initialization.check_augment(augment_correct)
+    assert capsys.readouterr().out.count("✓") == 2
+
+
+def test_ch05_inverse_observe_mistakes():
+    def absolute_bearing(pose, r, phi):
+        _, Gp, Gz = measurement.inverse_observe(pose, r, phi)
+        return np.array([pose[0] + r * np.cos(phi), pose[1] + r * np.sin(phi)]), Gp, Gz
+    fails(ch05_initialization.check_inverse_observe, absolute_bearing, "θ + φ")
+
+    def swapped_Gz(pose, r, phi):
+        m, Gp, Gz = measurement.inverse_observe(pose, r, phi)
+        return m, Gp, Gz[:, ::-1]
+    fails(ch05_initialization.check_inverse_observe, swapped_Gz, "G_z", "swapped")
+
+
+def test_ch05_zero_cross_covariance_is_caught():
+    def learner(mean, cov, r, phi, Q):
+        new_mean, out = augment_correct(mean, cov, r, phi, Q)
+        n = mean.size
+        out[n:, :n] = 0.0
+        out[:n, n:] = 0.0
+        return new_mean, out
+    fails(ch05_initialization.check_augment, learner, "no cross-covariance", "G_p Σ_ξ,·")
+
+
+def test_ch05_robot_only_cross_and_missing_terms_are_caught():
+    def robot_only(mean, cov, r, phi, Q):
+        new_mean, out = augment_correct(mean, cov, r, phi, Q)
+        n = mean.size
+        out[n:, 3:n] = 0.0
+        out[3:n, n:] = 0.0
+        return new_mean, out
+    fails(ch05_initialization.check_augment, robot_only, "robot columns")
+
+    def no_pose(mean, cov, r, phi, Q):
+        new_mean, out = augment_correct(mean, cov, r, phi, Q)
+        _, G_p, G_z = measurement.inverse_observe(mean[:3], r, phi)
+        out[-2:, -2:] = G_z @ Q @ G_z.T
+        return new_mean, out
+    fails(ch05_initialization.check_augment, no_pose, "G_p Σ_ξ G_pᵀ")
+
+
+def test_ch05_variant_filter_zeroes_only_the_new_cross_covariance():
+    def run(cls):
+        f = cls(pose=(0, 0, 0), pose_cov=np.eye(3) * 0.01, wheelbase=0.3, k=0.1, k_r=0.0, k_phi=0.0,
+                sigma_r_min=0.03, sigma_phi_min=0.02)
+        f.update(1, 1.0, 0.2)
+        f.predict(0.1, 0.12)
+        f.update(2, 1.5, -0.3)
+        return f
+    good, bad = run(ch05_initialization.EKFSLAM), run(ch05_initialization.NoCrossCovarianceEKFSLAM)
+    i = bad.index(2)
+    assert np.all(bad.cov[i:i + 2, :i] == 0.0) and np.all(bad.cov[:3, 3:5] == 0.0)
+    assert np.all(np.abs(good.cov[i:i + 2, :3]) > 0)
+    # only the cross terms differ: the diagonal blocks and the means are those of the correct filter
+    np.testing.assert_allclose(bad.mean, good.mean)
+    for sl in (slice(0, 3), slice(3, 5), slice(5, 7)):
+        np.testing.assert_allclose(bad.cov[sl, sl], good.cov[sl, sl])
+
+
+def test_ch05_experiment_shows_an_overconfident_map():
+    res = ch05_initialization.mapping_experiment(runs=3, steps=200)
+    good = res["correct"]["landmark_nees"].mean()
+    bad = res["no cross-covariance"]["landmark_nees"].mean()
+    assert good < 4.0            # a consistent 2-dof NEES averages 2
+    assert bad > 3 * good
