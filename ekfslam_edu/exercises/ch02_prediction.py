@@ -47,7 +47,7 @@ def check_predict_covariance(func) -> None:
     cases = prediction_cases()
     for cov, G_xi, G_u, sigma_u in cases:
         n = cov.shape[0]
-        inputs = f"a {n}×{n} state covariance ({(n - 3) // 2} landmarks)"
+        inputs = f"a {n}×{n} state covariance ({(n - 3) // 2} landmark{'' if n == 5 else 's'})"
         original = cov.copy()
         got = call(func, cov.copy(), G_xi.copy(), G_u.copy(), sigma_u.copy(), name="predict_covariance")
         if got is None:
