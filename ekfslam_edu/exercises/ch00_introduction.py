@@ -1,0 +1,109 @@
+"""Checks for notebook 00 (the robot, the room and the data).
+
+Two warm-up exercises on the raw encoder log, each compared with the package on seeded inputs:
+
+- ``ticks_to_displacements(ticks_l, ticks_r, k_l, k_r) -> (ds_l, ds_r)``: *cumulative* encoder counts
+  (as recorded in ``encoders.csv``) → per-sample wheel displacements in metres, ``Δs = k · Δe``
+  (:meth:`ekfslam_edu.datasets.Run.wheel_displacements`, :func:`ekfslam_edu.motion.wheel_displacements`);
+- ``dead_reckon(start_pose, ds_l, ds_r, b) -> poses``: integrate eq. 1 over the whole log
+  (:func:`ekfslam_edu.motion.dead_reckoning`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu import motion
+from ekfslam_edu.exercises import ExerciseFailed, call, passed
+from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.geometry import wrap_angle
+
+
+def tick_cases():
+    """Seeded cumulative tick logs ``(ticks_l, ticks_r, k_l, k_r)``: forward, turning, reversing, one sample."""
+    rng = np.random.default_rng(1000)
+    cases = []
+    for n, drift in ((40, 12), (25, -6), (2, 30)):
+        inc_l = rng.integers(-3, 6, n - 1) + drift
+        inc_r = rng.integers(-3, 6, n - 1) + drift + rng.integers(0, 4)
+        start_l, start_r = (int(v) for v in rng.integers(-5000, 5000, 2))   # logs rarely start at zero
+        ticks_l = np.concatenate([[start_l], start_l + np.cumsum(inc_l)]).astype(np.int64)
+        ticks_r = np.concatenate([[start_r], start_r + np.cumsum(inc_r)]).astype(np.int64)
+        k_l, k_r = (float(v) for v in rng.uniform(1.9e-4, 2.4e-4, 2))
+        cases.append((ticks_l, ticks_r, k_l, k_r))
+    return cases
+
+
+def reference_displacements(ticks_l, ticks_r, k_l, k_r):
+    """The package's answer: differences of the cumulative counts, times metres per tick."""
+    return motion.wheel_displacements(np.diff(ticks_l), np.diff(ticks_r), k_l, k_r)
+
+
+def check_ticks_to_displacements(func) -> None:
+    """Check ``func(ticks_l, ticks_r, k_l, k_r) -> (ds_l, ds_r)``, arrays of length N−1."""
+    cases = tick_cases()
+    for ticks_l, ticks_r, k_l, k_r in cases:
+        n = ticks_l.size
+        inputs = f"{n} cumulative samples starting at ({ticks_l[0]}, {ticks_r[0]}) ticks, k_l={k_l:.3e}, k_r={k_r:.3e}"
+        out = unpack(call(func, ticks_l.copy(), ticks_r.copy(), k_l, k_r, name="ticks_to_displacements"), 2,
+                     "ds_l, ds_r", "ticks_to_displacements")
+        exp_l, exp_r = (np.atleast_1d(v) for v in reference_displacements(ticks_l, ticks_r, k_l, k_r))
+        got = [np.atleast_1d(np.asarray(v, dtype=float)) if np.ndim(v) <= 1 else np.asarray(v) for v in out]
+        for g, name in zip(got, ("ds_l", "ds_r")):
+            if g.shape == (n,):
+                raise ExerciseFailed(
+                    f"{name} for {inputs}: has {n} entries, expected {n - 1}. N cumulative counts give N−1 "
+                    "increments Δe = e[i+1] − e[i] (np.diff); a zero prepended for the first sample is not a "
+                    "measured displacement")
+        hints_l = [(k_l * ticks_l[1:], "the log holds cumulative counts: take the differences Δe = np.diff(ticks) first"),
+                   (exp_r, "left and right are swapped"),
+                   (k_r * np.diff(ticks_l), "each wheel has its own factor: Δs_l = k_l · Δe_l")]
+        hints_r = [(k_r * ticks_r[1:], "the log holds cumulative counts: take the differences Δe = np.diff(ticks) first"),
+                   (exp_l, "left and right are swapped"),
+                   (k_l * np.diff(ticks_r), "each wheel has its own factor: Δs_r = k_r · Δe_r")]
+        compare(got[0], exp_l, "ds_l", inputs, hints_l)
+        compare(got[1], exp_r, "ds_r", inputs, hints_r)
+    passed(f"ticks_to_displacements: Δs = k · np.diff(ticks) on {len(cases)} seeded encoder logs")
+
+
+def dead_reckon_cases():
+    """Seeded ``(start_pose, ds_l, ds_r, b)``: a left turn through ±π, a random wiggle, a single step."""
+    rng = np.random.default_rng(1001)
+    n = 120
+    turn_l = np.full(n, 0.004) + rng.normal(0, 3e-4, n)
+    turn_r = np.full(n, 0.0065) + rng.normal(0, 3e-4, n)     # ≈ 1.0 rad of left turn, crosses +π
+    wig_l, wig_r = rng.uniform(-0.01, 0.012, 60), rng.uniform(-0.01, 0.012, 60)
+    return [
+        (np.array([1.0, 2.0, 2.7]), turn_l, turn_r, 0.30),
+        (np.array([-0.4, 0.3, -1.2]), wig_l, wig_r, 0.25),
+        (np.array([0.0, 0.0, 0.0]), np.array([0.05]), np.array([0.07]), 0.30),
+    ]
+
+
+def check_dead_reckon(func) -> None:
+    """Check ``func(start_pose, ds_l, ds_r, b) -> poses`` of shape ``(N+1, 3)`` (eq. 1 integrated)."""
+    cases = dead_reckon_cases()
+    for start, ds_l, ds_r, b in cases:
+        inputs = f"start={start.tolist()}, {ds_l.size} steps, b={b}"
+        got = call(func, start.copy(), ds_l.copy(), ds_r.copy(), b, name="dead_reckon")
+        if got is None:
+            raise ExerciseFailed("dead_reckon returned None: return the (N+1, 3) array of poses")
+        exp = motion.dead_reckoning(start, ds_l, ds_r, b)
+        g = np.asarray(got, dtype=float)
+        if g.shape == (ds_l.size, 3):
+            raise ExerciseFailed(f"poses for {inputs}: shape {g.shape}, expected {exp.shape} — the start pose "
+                                 "is the first row, then one pose after each of the N steps")
+        unwrapped = exp.copy()
+        unwrapped[:, 2] = start[2] + np.cumsum(np.concatenate([[0.0], (ds_r - ds_l) / b]))
+        swapped = motion.dead_reckoning(start, ds_r, ds_l, b)
+        ths = start[2] + np.cumsum(np.concatenate([[0.0], (ds_r - ds_l) / b]))
+        along = np.column_stack([start[0] + np.concatenate([[0.0], np.cumsum(0.5 * (ds_l + ds_r) * np.cos(ths[:-1]))]),
+                                 start[1] + np.concatenate([[0.0], np.cumsum(0.5 * (ds_l + ds_r) * np.sin(ths[:-1]))]),
+                                 wrap_angle(ths)])
+        compare(g, exp, "poses (eq. 1 integrated)", inputs, [
+            (unwrapped, "the heading is right only modulo 2π — wrap it (motion.odometry_step does)"),
+            (swapped, "left and right wheel displacements are swapped: the robot turns the wrong way"),
+            (along, "each step moves along the old heading θ; eq. 1 moves along θ + Δθ/2 (use motion.odometry_step)"),
+        ], atol=1e-9)
+    passed(f"dead_reckon integrates eq. 1 like motion.dead_reckoning on {len(cases)} seeded logs "
+           "(one crosses ±π)")

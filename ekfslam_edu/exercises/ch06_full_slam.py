@@ -1,0 +1,206 @@
+"""Checks for notebook 06 (the whole EKF-SLAM loop on a recorded run).
+
+Two exercises:
+
+- ``slam_loop(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations) -> (frame_means, frame_covs)``:
+  the time-synchronised loop — predict with every encoder sample up to a frame's timestamp, then update
+  with that frame's observations — compared with :func:`ekfslam_edu.pipeline.run_slam` on a small seeded
+  run (frames at encoder times, between them, two in one encoder interval, frames that see nothing);
+- ``landmark_rmse(estimated, truth) -> float``: the map error, landmarks matched by marker id,
+  compared with :func:`ekfslam_edu.metrics.position_rmse`.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from ekfslam_edu import metrics, motion, pipeline
+from ekfslam_edu.exercises import ExerciseFailed, call, passed
+from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.slam import EKFSLAM
+from ekfslam_edu.vision import Observation, true_observation
+
+NOISE = {"k": 0.04, "k_r": 0.02, "k_phi": 0.01, "sigma_r_min": 0.01, "sigma_phi_min": 0.005}
+WHEELBASE = 0.3
+
+
+class _Observations:
+    """Duck-types :class:`ekfslam_edu.datasets.Observations` for :func:`pipeline.run_slam`."""
+
+    def __init__(self, by_frame):
+        self.by_frame = by_frame
+
+    def for_frame(self, k):
+        return list(self.by_frame[int(k)])
+
+
+def small_run(seed: int = 606):
+    """A seeded 6 s drive past five markers, shaped like a :class:`ekfslam_edu.datasets.Run`.
+
+    Encoders at 50 Hz; 25 frames whose times hit encoder samples exactly, fall between samples, come two
+    in one encoder interval, and one at t = 0 before any motion. Some frames see no marker.
+    """
+    rng = np.random.default_rng(seed)
+    enc_t = np.round(np.arange(301) * 0.02, 3)
+    ds_l = 0.005 + 0.001 * np.sin(np.arange(300) / 25.0) + rng.normal(0, 2e-4, 300)
+    ds_r = 0.005 - 0.001 * np.sin(np.arange(300) / 25.0) + 0.0008 + rng.normal(0, 2e-4, 300)
+    start = np.array([0.5, 0.4, 0.2])
+    truth = motion.dead_reckoning(start, ds_l * 1.01, ds_r * 0.995, WHEELBASE)
+    markers = {3: np.array([1.2, 0.6]), 8: np.array([1.6, 1.1]), 11: np.array([1.0, 1.3]),
+               17: np.array([2.3, 1.0]), 21: np.array([2.0, 1.8])}
+    frame_t = np.array([0.0, 0.2, 0.43, 0.6, 0.61, 0.615, 0.8, 1.0, 1.27, 1.4, 1.6, 1.8, 2.0, 2.35, 2.6, 2.8,
+                        3.0, 3.33, 3.6, 3.85, 4.2, 4.6, 5.0, 5.5, 6.0])
+    by_frame = []
+    for k, tf in enumerate(frame_t):
+        i = int(np.searchsorted(enc_t, tf, side="right")) - 1
+        obs = []
+        for mid, m in markers.items():
+            r, phi = true_observation(truth[i], m)
+            if r < 1.5 and abs(phi) < 0.6 and (k % 7) != 4:          # every 7th frame sees nothing
+                obs.append(Observation(mid, r + rng.normal(0, 0.01), phi + rng.normal(0, 0.005)))
+        by_frame.append(obs)
+    return SimpleNamespace(encoder_t=enc_t, ds_l=ds_l, ds_r=ds_r, frame_t=frame_t, by_frame=by_frame,
+                           truth_poses=truth, start=start, markers=markers)
+
+
+def _as_run(sr):
+    """The small run in the shape :func:`pipeline.run_slam` reads."""
+    return SimpleNamespace(noise=dict(NOISE), truth_poses=sr.truth_poses, wheelbase=WHEELBASE,
+                           encoder_t=sr.encoder_t, frame_t=sr.frame_t, observations=_Observations(sr.by_frame),
+                           wheel_displacements=lambda: (sr.ds_l, sr.ds_r))
+
+
+def new_filter(sr) -> EKFSLAM:
+    return EKFSLAM(pose=sr.start, wheelbase=WHEELBASE, **NOISE)
+
+
+def _variant(sr, mode):
+    """A wrong loop the learner may have written (for the hints): frame means only."""
+    slam = new_filter(sr)
+    t, n = sr.encoder_t, sr.encoder_t.size
+    means, i = [], 0
+    if mode == "all_predictions_first":
+        for j in range(n - 1):
+            slam.predict(sr.ds_l[j], sr.ds_r[j])
+    for k, tf in enumerate(sr.frame_t):
+        if mode == "update_first":
+            for o in sr.by_frame[k]:
+                slam.update(*o)
+        if mode == "strict":
+            while i + 1 < n and t[i + 1] < tf:
+                slam.predict(sr.ds_l[i], sr.ds_r[i])
+                i += 1
+        elif mode in ("update_first", "all_predictions_first"):
+            while i + 1 < n and t[i + 1] <= tf:
+                slam.predict(sr.ds_l[i], sr.ds_r[i])
+                i += 1
+        elif mode == "start_time":
+            while i < n - 1 and t[i] <= tf:
+                slam.predict(sr.ds_l[i], sr.ds_r[i])
+                i += 1
+        if mode != "update_first":
+            for o in sr.by_frame[k]:
+                slam.update(*o)
+        means.append(slam.mean)
+    return means
+
+
+HINTS = {
+    "strict": "a frame taken exactly at an encoder sample's time must come after that sample's prediction: "
+              "predict while encoder_t[i+1] <= frame_t (not <)",
+    "start_time": "ds_l[i], ds_r[i] is the motion from encoder_t[i] to encoder_t[i+1]: use it only when its end "
+                  "time encoder_t[i+1] <= frame_t — you predicted one step into the frame's future",
+    "update_first": "you updated with a frame before predicting up to its timestamp: the observations then "
+                    "correct a pose from the past",
+    "all_predictions_first": "you ran every prediction first and every update afterwards: each frame must be used "
+                             "at its own time, between the predictions (time synchronisation)",
+}
+
+
+def check_slam_loop(func) -> None:
+    """Check ``func(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations) -> (frame_means, frame_covs)``."""
+    sr = small_run()
+    ref = pipeline.run_slam(_as_run(sr), use_frames=False)
+    slam = new_filter(sr)
+    out = unpack(call(func, slam, sr.encoder_t.copy(), sr.ds_l.copy(), sr.ds_r.copy(), sr.frame_t.copy(),
+                      [list(o) for o in sr.by_frame], name="slam_loop"), 2, "frame_means, frame_covs", "slam_loop")
+    means, covs = out
+    n_frames = sr.frame_t.size
+    for what, seq in (("frame_means", means), ("frame_covs", covs)):
+        if not hasattr(seq, "__len__") or len(seq) != n_frames:
+            raise ExerciseFailed(f"{what} must have one entry per frame ({n_frames}), got "
+                                 f"{len(seq) if hasattr(seq, '__len__') else type(seq).__name__}")
+    variants = {m: _variant(sr, m) for m in HINTS}
+    for k in range(n_frames):
+        inputs = f"frame {k} (t = {sr.frame_t[k]:.3f} s, {len(sr.by_frame[k])} observations)"
+        got = np.asarray(means[k], dtype=float).reshape(-1)
+        exp = ref.frame_means[k]
+        if got.size != exp.size:
+            raise ExerciseFailed(f"frame_means for {inputs}: state has {got.size} entries, expected {exp.size} "
+                                 f"(3 + 2 × {(exp.size - 3) // 2} landmarks) — was every observation used?")
+        hints = [(variants[m][k], HINTS[m]) for m in HINTS if variants[m][k].size == exp.size]
+        compare(got, exp, "state mean after the frame", inputs, hints, atol=1e-9)
+        cov = np.asarray(covs[k], dtype=float)
+        if cov.shape != (exp.size, exp.size):
+            raise ExerciseFailed(f"frame_covs for {inputs}: shape {cov.shape}, expected {(exp.size, exp.size)}")
+        i = int(np.searchsorted(sr.encoder_t, sr.frame_t[k], side="right")) - 1
+        last_in_interval = k + 1 == n_frames or sr.frame_t[k + 1] >= (sr.encoder_t[i + 1] if i + 1 < sr.encoder_t.size
+                                                                      else math.inf)
+        if last_in_interval:
+            compare(cov[:3, :3], ref.pose_covs[i], "pose block of the covariance after the frame", inputs, atol=1e-12)
+    compare(np.asarray(covs[-1], dtype=float), ref.slam.cov, "covariance after the last frame",
+            f"frame {n_frames - 1}", atol=1e-12)
+    passed(f"slam_loop matches pipeline.run_slam on {n_frames} frames of a seeded run "
+           "(frames at, between and within encoder samples)")
+
+
+# ------------------------------------------------------------------ landmark RMSE
+def rmse_cases():
+    rng = np.random.default_rng(616)
+    truth = {int(i): rng.uniform(0, 5, 2) for i in (2, 5, 7, 13, 19, 23)}
+    cases = []
+    for ids in ((13, 2, 23, 7), (5, 19, 2, 7, 13, 23)):      # state order = order first seen, not sorted
+        est = {i: truth[i] + rng.normal(0, 0.03, 2) for i in ids}
+        cases.append((est, truth))
+    est = {i: truth[i] + rng.normal(0, 0.03, 2) for i in (7, 2)}
+    est[31] = np.array([9.0, 9.0])                              # an id that is not in the true map
+    cases.append((est, truth))
+    return cases
+
+
+def reference_landmark_rmse(estimated, truth) -> float:
+    ids = [i for i in estimated if i in truth]
+    return metrics.position_rmse(np.array([estimated[i] for i in ids]), np.array([truth[i] for i in ids]))
+
+
+def check_landmark_rmse(func) -> None:
+    """Check ``func(estimated, truth) -> float``: dicts ``{marker_id: (x, y)}``; ids not in truth ignored."""
+    for est, truth in rmse_cases():
+        inputs = f"estimated ids {list(est)}, true ids {sorted(truth)}"
+        got = call(func, {k: np.array(v) for k, v in est.items()}, {k: np.array(v) for k, v in truth.items()},
+                   name="landmark_rmse")
+        exp = reference_landmark_rmse(est, truth)
+        ids = [i for i in est if i in truth]
+        e = np.array([est[i] - truth[i] for i in ids])
+        d = np.hypot(e[:, 0], e[:, 1])
+        sorted_ids = sorted(truth)[:len(est)]
+        hints = [(np.mean(d), "that is the mean distance; the RMSE is √(mean of squared distances)"),
+                 (np.sqrt(np.mean(e ** 2)), "you averaged over x and y separately (dividing by 2N): the RMSE of "
+                                            "positions is √(mean over landmarks of dx² + dy²)"),
+                 (np.mean(d ** 2), "take the square root of the mean squared distance")]
+        if 31 not in est:
+            by_order = np.array([est[i] for i in est]) - np.array([truth[i] for i in sorted_ids])
+            hints.append((np.sqrt(np.mean(np.sum(by_order ** 2, axis=1))),
+                          "landmarks must be matched by marker id, not by position in the list: the map is in "
+                          "the order first seen"))
+        try:
+            got_f = float(np.squeeze(got))
+        except (TypeError, ValueError) as exc:
+            raise ExerciseFailed(f"landmark_rmse must return one number, got {type(got).__name__}") from exc
+        if 31 in est and not np.isfinite(got_f):
+            raise ExerciseFailed(f"landmark_rmse for {inputs}: returned {got_f}; skip ids that are not in the true map")
+        compare(got_f, exp, "landmark RMSE [m]", inputs, hints, atol=1e-12)
+    passed(f"landmark_rmse matches metrics.position_rmse on {len(rmse_cases())} maps (matched by id)")
