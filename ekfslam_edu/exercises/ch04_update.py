@@ -71,8 +71,8 @@ def _reference(mean, cov, index, z, Q):
     return f.mean, f.cov
 
 
-def _variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0):
-    """A wrong update the learner may have written (for the hints)."""
+def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0):
+    """The update of eq. 14-15 with optional mistakes: no bearing wrap, no Q in S, flipped innovation."""
     z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
     n = mean.size
     H = H_nu @ textbook.projection_F_i(n, index)
@@ -112,9 +112,9 @@ def check_update(func) -> None:
         out = unpack(call(func, mean.copy(), cov.copy(), index, z.copy(), Q.copy(), name="ekf_update"), 2,
                      "mean, cov", "ekf_update")
         exp_mean, exp_cov = _reference(mean, cov, index, z, Q)
-        unwrapped = _variant(mean, cov, index, z, Q, wrap=False)
-        no_Q = _variant(mean, cov, index, z, Q, add_Q=False)
-        flipped = _variant(mean, cov, index, z, Q, sign=-1.0)
+        unwrapped = update_variant(mean, cov, index, z, Q, wrap=False)
+        no_Q = update_variant(mean, cov, index, z, Q, add_Q=False)
+        flipped = update_variant(mean, cov, index, z, Q, sign=-1.0)
         compare(out[0], exp_mean, "the updated mean (eq. 15)", inputs, [
             (unwrapped[0], "the bearing innovation φ − φ̂ was not wrapped: near ±π it is off by 2π and drags "
                            "the whole state (wrap it with wrap_angle)"),
