@@ -1,0 +1,261 @@
+"""The interactive notebooks in a real browser: JupyterLab + headless Debian Chromium.
+
+nbval executes the notebooks without a front end, so it cannot see the classic failure of an
+interactive course: sliders that do not render, or do not redraw, once a learner opens the
+notebook in JupyterLab.  This test does what the learner does:
+
+* start a JupyterLab server on 127.0.0.1 (random port, random token, throwaway state dirs)
+  serving a temporary *copy* of ``notebooks/`` — the committed notebooks are never touched;
+* open every notebook that uses widgets, Run → Run All Cells, and check that no cell shows an
+  error, that slider widgets render, that moving each slider redraws the plot it drives, and
+  that the page logs no JavaScript error (the widget manager logs there when a view fails);
+* save a screenshot per notebook to ``artifacts/browser/<notebook>.png``.
+
+Two self-tests on generated notebooks prove the harness can tell: one whose slider redraws a
+plot (must pass), one with a deliberately broken cell and one whose slider redraws nothing (both
+must be caught).
+
+Run: ``MPLBACKEND=Agg python -m pytest -m browser tests/test_browser.py -v``.  It needs Debian's
+Chromium at /usr/bin/chromium (``.ci/run`` installs it with apt-get); without it the tests skip
+and say why; if it is there but does not start, they fail.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from browser_harness import (
+    CHROMIUM,
+    CHROMIUM_MISSING,
+    JupyterServer,
+    exercise_notebook,
+    launch_chromium,
+)
+
+pytestmark = pytest.mark.browser
+
+REPO = Path(__file__).resolve().parent.parent
+NOTEBOOKS = REPO / "notebooks"
+ARTIFACTS = REPO / "artifacts" / "browser"
+
+# Notebooks that must exist and be exercised (glob on the NN_ prefix: names may still change).
+REQUIRED_WIDGET_NOTEBOOKS = {
+    "01_*": "the motion-model notebook",
+    "06_*": "the full-SLAM notebook",
+}
+
+WIDGET_USE = re.compile(
+    r"\bipywidgets\b"
+    r"|\bekfslam_edu\.widgets\b"
+    r"|\bfrom\s+ekfslam_edu\s+import\s+[^\n]*\bwidgets\b"
+)
+
+
+def uses_widgets(path: Path) -> bool:
+    nb = json.loads(path.read_text(encoding="utf-8"))
+    return any(
+        WIDGET_USE.search("".join(c.get("source", "")))
+        for c in nb.get("cells", [])
+        if c.get("cell_type") == "code"
+    )
+
+
+def widget_notebooks() -> list[str]:
+    return sorted(p.name for p in NOTEBOOKS.glob("[0-9][0-9]_*.ipynb") if uses_widgets(p))
+
+
+def _params():
+    found = widget_notebooks()
+    params = [pytest.param(name, id=name) for name in found]
+    # A required notebook that does not exist (or has no widgets) yet is a failing case of
+    # its own, never a silently empty parameter set.
+    for pattern, what in REQUIRED_WIDGET_NOTEBOOKS.items():
+        if not any(Path(n).match(pattern + ".ipynb") for n in found):
+            params.append(pytest.param(f"missing:{pattern}", id=f"missing-{pattern[:2]}"))
+    return params
+
+
+# ---------------------------------------------------------------------------------------
+# Fixture notebooks for the harness self-tests (generated; never committed)
+# ---------------------------------------------------------------------------------------
+
+# The course's widget style: a VBox of sliders plus an Output that is cleared and redrawn
+# with a new inline matplotlib figure on every change.
+_SLIDER_PLOT = """\
+import ipywidgets as widgets
+import matplotlib.pyplot as plt
+import numpy as np
+from IPython.display import display
+
+freq = widgets.FloatSlider(value=1.0, min=0.1, max=5.0, step=0.1, description="freq")
+out = widgets.Output()
+
+def draw(change=None):
+    with out:
+        out.clear_output(wait=True)
+        fig, ax = plt.subplots(figsize=(4, 2.5))
+        x = np.linspace(0, 2 * np.pi, 200)
+        ax.plot(x, np.sin(freq.value * x))
+        ax.set_title(f"freq = {freq.value:.1f}")
+        plt.show()
+
+{observe}draw()
+display(widgets.VBox([freq, out]))
+"""
+
+
+def _write_notebook(path: Path, *sources: str) -> None:
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell(textwrap.dedent(s)) for s in sources]
+    nb.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3 (ipykernel)",
+        "language": "python",
+    }
+    nbformat.write(nb, path)
+
+
+def _make_selftest_notebooks(folder: Path) -> None:
+    folder.mkdir(parents=True)
+    _write_notebook(
+        folder / "redraws.ipynb",
+        _SLIDER_PLOT.replace("{observe}", 'freq.observe(draw, names="value")\n'),
+    )
+    _write_notebook(
+        folder / "broken.ipynb",
+        "x = 1",
+        'raise RuntimeError("deliberately broken cell")',
+        "y = 2",
+    )
+    # The slider renders but is wired to nothing: the plot must be seen *not* to change.
+    _write_notebook(folder / "static.ipynb", _SLIDER_PLOT.replace("{observe}", ""))
+
+
+# ---------------------------------------------------------------------------------------
+# Fixtures: one server and one browser for the whole module
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def chromium_path() -> Path:
+    if not CHROMIUM.exists():
+        pytest.skip(CHROMIUM_MISSING)
+    return CHROMIUM
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """A JupyterLab server on a temporary copy of notebooks/ plus the self-test notebooks."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("lab-root")
+    shutil.copytree(
+        NOTEBOOKS,
+        root / "notebooks",
+        ignore=shutil.ignore_patterns(".ipynb_checkpoints", "__pycache__"),
+    )
+    _make_selftest_notebooks(root / "harness-selftest")
+    # JupyterLab may write to what it serves (autosave, checkpoints, trust signatures): it
+    # must never be the repository's own notebooks/.
+    assert REPO not in root.resolve().parents
+    state = tmp_path_factory.mktemp("lab-state")
+    with JupyterServer(root, state) as server:
+        yield server
+
+
+@pytest.fixture(scope="module")
+def browser(chromium_path, served, tmp_path_factory):
+    # If Chromium is installed but cannot start, this raises: an error, never a skip.
+    with launch_chromium(tmp_path_factory.mktemp("chromium-profile")) as ctx:
+        yield ctx
+
+
+def _explain(report) -> str:
+    lines = [f"{report.path}: {report.groups} widget group(s), {report.sliders} slider(s)"]
+    lines += [f"  {c}" for c in report.checks]
+    lines += [f"  cell error: {e[:600]}" for e in report.cell_errors]
+    lines += [f"  console: {m}" for m in report.console_errors]
+    lines += [f"  page/kernel disagree: {m}" for m in report.mismatches]
+    if report.screenshot:
+        lines.append(f"  screenshot: {report.screenshot}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------
+# Harness self-tests
+# ---------------------------------------------------------------------------------------
+
+
+def test_harness_detects_plot_change(browser, served):
+    report = exercise_notebook(
+        browser, served, "harness-selftest/redraws.ipynb", ARTIFACTS / "selftest-redraws.png"
+    )
+    why = _explain(report)
+    assert report.cell_errors == [], why
+    assert report.console_errors == [], why
+    assert report.groups == 1 and report.sliders == 1, why
+    (check,) = report.checks
+    assert check.moved, why
+    assert check.images_before, why
+    assert check.redrew, why
+    assert len(check.images_after) == 1, why
+    assert report.kernel_values == {"freq": [check.value_after]}, why
+    assert report.mismatches == [], why
+
+
+def test_harness_detects_broken_cell(browser, served):
+    report = exercise_notebook(browser, served, "harness-selftest/broken.ipynb")
+    why = _explain(report)
+    assert any(
+        "RuntimeError" in e and "deliberately broken cell" in e for e in report.cell_errors
+    ), why
+
+
+def test_harness_detects_plot_that_does_not_redraw(browser, served):
+    report = exercise_notebook(
+        browser, served, "harness-selftest/static.ipynb", redraw_timeout_ms=4_000
+    )
+    why = _explain(report)
+    assert report.cell_errors == [], why
+    (check,) = report.checks
+    assert check.moved, why
+    assert check.images_before and not check.redrew, why
+
+
+# ---------------------------------------------------------------------------------------
+# The course notebooks
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", _params())
+def test_notebook_widgets_in_browser(browser, served, name):
+    if name.startswith("missing:"):
+        pattern = name.split(":", 1)[1]
+        pytest.fail(
+            f"no notebook notebooks/{pattern}.ipynb with widgets ({REQUIRED_WIDGET_NOTEBOOKS[pattern]}); "
+            f"widget notebooks found: {widget_notebooks() or 'none'}"
+        )
+    stem = Path(name).stem
+    report = exercise_notebook(browser, served, f"notebooks/{name}", ARTIFACTS / f"{stem}.png")
+    why = _explain(report)
+    assert report.cell_errors == [], "a cell shows an error after Run All:\n" + why
+    assert report.console_errors == [], "the page logged JavaScript errors:\n" + why
+    assert report.sliders > 0, "no slider widget rendered:\n" + why
+    for check in report.checks:
+        assert check.moved, f"slider did not move with the keyboard:\n{why}"
+        assert check.images_before, f"slider drives no plot image:\n{why}"
+        assert check.redrew, f"plot did not change after moving the slider:\n{why}"
+        assert len(check.images_after) == len(check.images_before), (
+            f"the number of plots changed after moving a slider (figures piling up?):\n{why}"
+        )
+    assert report.kernel_values is not None, f"could not ask the kernel for its sliders:\n{why}"
+    assert report.mismatches == [], (
+        f"the sliders in the page and in the kernel disagree after moving them:\n{why}"
+    )
