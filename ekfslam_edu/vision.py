@@ -1,0 +1,480 @@
+"""The camera and the ArUco front end: image → ``[(id, r, φ)]`` (eq. 9).
+
+Frames
+------
+- **robot frame** ``r``: origin at the middle of the wheel axle on the floor, x forward, y left, z up.
+- **camera frame** ``c``: OpenCV's optical frame, x right, y down, z along the optical axis.
+  ``T_rc`` (4x4) maps camera-frame points into the robot frame.
+- **marker frame** ``m``: OpenCV's ArUco convention, origin at the marker centre, x to the right of the
+  printed marker, y up the printed marker, z out of the printed face (for a floor marker: up).
+  ``T_cm`` (from ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)``) maps marker points into the camera
+  frame, and ``T_rm = T_rc T_cm``; its translation ``(x, y)`` gives ``r = √(x²+y²)``, ``φ = atan2(y, x)``.
+
+Rejection rule (:meth:`MarkerFrontEnd.process`)
+-----------------------------------------------
+IPPE returns the two poses a square can have (the planar "flip" ambiguity). A pose is *plausible* if
+
+1. its RMS reprojection error is at most ``max_reprojection_px`` (default 1.5 px),
+2. the marker centre lies within ``max_height`` (default 0.06 m) of the floor, ``|z_r| ≤ 0.06``,
+3. the marker normal is within ``max_tilt_deg`` (default 20°) of the floor normal (markers lie flat),
+4. the range lies in ``[min_range, max_range]`` (default [0.2, 3.0] m),
+
+and the marker's shortest side in the image is at least ``min_side_px`` (default 8 px). The plausible
+pose with the lower reprojection error is used; a detection with no plausible pose is dropped.
+Using the floor prior to pick between the two IPPE solutions is what a real floor-marker robot does.
+
+Measured on the bundled run ``data/room`` (see :func:`detection_report`, and ``data/README.md`` for the
+table): see the numbers in ``data/README.md``, section "Vision front end accuracy".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from ekfslam_edu.geometry import se3_compose, se3_from_rvec_tvec, se3_inverse, wrap_angle
+from ekfslam_edu.measurement import range_bearing
+
+
+# ------------------------------------------------------------------ camera model
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """Pinhole camera with OpenCV's 5-coefficient distortion, mounted on the robot at ``T_rc``.
+
+    Attributes
+    ----------
+    K : (3, 3) intrinsic matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
+    dist : (5,) ``(k1, k2, p1, p2, k3)``.
+    width, height : image size in pixels.
+    T_rc : (4, 4) camera frame → robot frame.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    width: int
+    height: int
+    T_rc: np.ndarray
+
+    def __post_init__(self):
+        K = np.array(self.K, dtype=float)
+        dist = np.array(self.dist, dtype=float).reshape(-1)
+        T = np.array(self.T_rc, dtype=float)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+            raise ValueError(f"camera K must be a finite 3x3 matrix, got shape {K.shape}")
+        if dist.shape != (5,) or not np.all(np.isfinite(dist)):
+            raise ValueError(f"camera dist must be 5 finite coefficients (k1, k2, p1, p2, k3), got {dist.shape}")
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"camera T_rc must be a finite 4x4 matrix, got shape {T.shape}")
+        R = T[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise ValueError("camera T_rc must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise ValueError(f"camera width/height must be positive, got {self.width}x{self.height}")
+        for name, value in (("K", K), ("dist", dist), ("T_rc", T)):
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    @property
+    def T_cr(self) -> np.ndarray:
+        """Robot frame → camera frame."""
+        return se3_inverse(self.T_rc)
+
+    def to_dict(self) -> dict:
+        return {"K": self.K.tolist(), "dist": self.dist.tolist(), "width": self.width,
+                "height": self.height, "T_rc": self.T_rc.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Camera":
+        missing = [k for k in ("K", "dist", "width", "height", "T_rc") if k not in d]
+        if missing:
+            raise ValueError(f"camera description lacks {missing}")
+        return cls(K=d["K"], dist=d["dist"], width=d["width"], height=d["height"], T_rc=d["T_rc"])
+
+    def project(self, points_robot) -> np.ndarray:
+        """Pixel coordinates ``(N, 2)`` (with distortion) of ``(N, 3)`` robot-frame points.
+
+        Points at or behind the camera's image plane (camera ``z ≤ 1 cm``) give NaN rows.
+        """
+        p = np.atleast_2d(np.asarray(points_robot, dtype=float))
+        if p.shape[1] != 3:
+            raise ValueError(f"points_robot must be (N, 3), got {p.shape}")
+        T = self.T_cr
+        pc = p @ T[:3, :3].T + T[:3, 3]
+        out = np.full((p.shape[0], 2), np.nan)
+        ok = pc[:, 2] > 1e-2
+        if np.any(ok):
+            uv, _ = cv2.projectPoints(pc[ok].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
+            out[ok] = uv.reshape(-1, 2)
+        return out
+
+
+def mount_transform(height: float, pitch: float, forward: float = 0.0) -> np.ndarray:
+    """``T_rc`` of a camera ``forward`` m ahead of the axle, ``height`` m up, pitched ``pitch`` rad down.
+
+    The optical axis points along robot x tilted down by ``pitch``; image x points to the robot's right.
+    """
+    c, s = math.cos(pitch), math.sin(pitch)
+    z_c = np.array([c, 0.0, -s])          # optical axis in the robot frame
+    x_c = np.array([0.0, -1.0, 0.0])      # image right
+    y_c = np.cross(z_c, x_c)              # image down
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x_c, y_c, z_c])
+    T[:3, 3] = [forward, 0.0, height]
+    return T
+
+
+def marker_object_points(marker_length: float) -> np.ndarray:
+    """The 4 corners in the marker frame, in the order ``SOLVEPNP_IPPE_SQUARE`` requires.
+
+    ``(-L/2, L/2, 0), (L/2, L/2, 0), (L/2, -L/2, 0), (-L/2, -L/2, 0)``: top-left, top-right,
+    bottom-right, bottom-left of the printed marker — the order ArUco returns its corners in.
+    """
+    h = 0.5 * float(marker_length)
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+class Observation(NamedTuple):
+    """One range-bearing observation of a marker (eq. 9), robot frame."""
+
+    marker_id: int
+    r: float
+    phi: float
+
+
+@dataclass(frozen=True)
+class MarkerPose:
+    """Everything :meth:`MarkerFrontEnd.process_detailed` knows about one detection."""
+
+    marker_id: int
+    corners: np.ndarray           # (4, 2) pixels
+    T_rm: np.ndarray | None       # chosen pose, None if rejected
+    reprojection_px: float
+    accepted: bool
+    reason: str                   # "" if accepted, else why not
+
+
+def _dictionary(name: str):
+    if not isinstance(name, str) or not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
+        raise ValueError(f"unknown ArUco dictionary {name!r} (expected e.g. 'DICT_4X4_50')")
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+# ------------------------------------------------------------------ front end
+@dataclass
+class MarkerFrontEnd:
+    """ArUco detection + IPPE pose + plausibility rule → :class:`Observation` list (see module docstring).
+
+    One :class:`cv2.aruco.ArucoDetector` is built once and reused for every frame.
+    """
+
+    camera: Camera
+    marker_length: float
+    dictionary: str = "DICT_4X4_50"
+    max_reprojection_px: float = 1.5
+    max_height: float = 0.06
+    max_tilt_deg: float = 20.0
+    min_range: float = 0.2
+    max_range: float = 3.0
+    min_side_px: float = 8.0
+    _detector: object = field(init=False, repr=False)
+
+    def __post_init__(self):
+        if not (isinstance(self.camera, Camera)):
+            raise TypeError(f"camera must be a vision.Camera, got {type(self.camera).__name__}")
+        if not float(self.marker_length) > 0:
+            raise ValueError(f"marker_length must be > 0, got {self.marker_length}")
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementWinSize = 4
+        params.cornerRefinementMaxIterations = 50
+        params.cornerRefinementMinAccuracy = 0.01
+        params.minMarkerPerimeterRate = 0.03     # ≈ 19 px perimeter at 640 px
+        self._detector = cv2.aruco.ArucoDetector(_dictionary(self.dictionary), params)
+        self._object_points = marker_object_points(self.marker_length)
+
+    @classmethod
+    def from_run(cls, run, **kwargs) -> "MarkerFrontEnd":
+        """A front end for a :class:`ekfslam_edu.datasets.Run` (its camera, marker length, dictionary)."""
+        return cls(run.camera, run.marker_length, run.aruco_dictionary, **kwargs)
+
+    def detect(self, image):
+        """ArUco detection with sub-pixel corners: ``(ids (K,) int, corners (K, 4, 2) float)``."""
+        img = np.asarray(image)
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        if img.ndim != 2 or img.size == 0:
+            raise ValueError(f"image must be a 2-D grayscale (or BGR) array, got shape {np.shape(image)}")
+        if img.dtype != np.uint8:
+            img = np.clip(img, 0, 255).astype(np.uint8)
+        corners, ids, _ = self._detector.detectMarkers(img)
+        if ids is None or len(ids) == 0:
+            return np.zeros(0, dtype=int), np.zeros((0, 4, 2))
+        return ids.reshape(-1).astype(int), np.array(corners, dtype=float).reshape(-1, 4, 2)
+
+    def pose(self, marker_id: int, corners) -> MarkerPose:
+        """Pose of one detected marker with the rejection rule applied."""
+        c = np.asarray(corners, dtype=float).reshape(4, 2)
+        sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
+        if sides.min() < self.min_side_px:
+            return MarkerPose(int(marker_id), c, None, float("nan"), False, "too small")
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
+            self._object_points, c.reshape(4, 1, 2), self.camera.K, self.camera.dist,
+            flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        errs = np.asarray(errs, dtype=float).reshape(-1) if errs is not None else np.full(n, np.nan)
+        best, reasons = None, []
+        cos_tilt = math.cos(math.radians(self.max_tilt_deg))
+        for i in np.argsort(errs):
+            T_rm = se3_compose(self.camera.T_rc, se3_from_rvec_tvec(rvecs[i], tvecs[i]))
+            x, y, z = T_rm[:3, 3]
+            r = math.hypot(x, y)
+            if not errs[i] <= self.max_reprojection_px:
+                reasons.append(f"reprojection {errs[i]:.2f} px")
+            elif abs(z) > self.max_height:
+                reasons.append(f"height {z:+.3f} m")
+            elif T_rm[2, 2] < cos_tilt:
+                reasons.append(f"tilt {math.degrees(math.acos(np.clip(T_rm[2, 2], -1, 1))):.0f} deg")
+            elif not self.min_range <= r <= self.max_range:
+                reasons.append(f"range {r:.2f} m")
+            else:
+                best = (T_rm, float(errs[i]))
+                break
+        if best is None:
+            # the reason reported is the better-fitting solution's; the other's follows after ';'
+            return MarkerPose(int(marker_id), c, None, float(errs.min()) if errs.size else float("nan"),
+                              False, "; ".join(reasons) or "no pose")
+        return MarkerPose(int(marker_id), c, best[0], best[1], True, "")
+
+    def process_detailed(self, image) -> list[MarkerPose]:
+        ids, corners = self.detect(image)
+        return [self.pose(i, c) for i, c in zip(ids, corners)]
+
+    def process(self, image) -> list[Observation]:
+        """Frame → accepted observations ``[(id, r, φ)]`` (eq. 9); duplicates of an id are all dropped."""
+        out, seen, dup = [], set(), set()
+        for mp in self.process_detailed(image):
+            if mp.marker_id in seen:
+                dup.add(mp.marker_id)
+            seen.add(mp.marker_id)
+            if mp.accepted:
+                r, phi = range_bearing(mp.T_rm[0, 3], mp.T_rm[1, 3])
+                out.append(Observation(mp.marker_id, r, phi))
+        return [o for o in out if o.marker_id not in dup]
+
+
+# ------------------------------------------------------------------ accuracy against ground truth
+def true_observation(pose, marker_xy):
+    """Noise-free ``(r, φ)`` of a marker at world ``marker_xy`` from robot pose ``(x, y, θ)``."""
+    x, y, th = pose
+    dx, dy = marker_xy[0] - x, marker_xy[1] - y
+    c, s = math.cos(th), math.sin(th)
+    return range_bearing(c * dx + s * dy, -s * dx + c * dy)
+
+
+def _frame_poses(run) -> np.ndarray:
+    """Ground-truth pose at each frame time (interpolated; heading unwrapped first)."""
+    th = np.unwrap(run.truth_poses[:, 2])
+    x = np.interp(run.frame_t, run.truth_t, run.truth_poses[:, 0])
+    y = np.interp(run.frame_t, run.truth_t, run.truth_poses[:, 1])
+    return np.column_stack([x, y, wrap_angle(np.interp(run.frame_t, run.truth_t, th))])
+
+
+@dataclass
+class ObservationErrors:
+    """Per accepted detection: frame, id, true and measured ``(r, φ)``, and the errors (measured − true)."""
+
+    frame_index: np.ndarray
+    marker_id: np.ndarray
+    r_true: np.ndarray
+    phi_true: np.ndarray
+    r: np.ndarray
+    phi: np.ndarray
+
+    @property
+    def range_error(self) -> np.ndarray:
+        return self.r - self.r_true
+
+    @property
+    def bearing_error(self) -> np.ndarray:
+        return wrap_angle(self.phi - self.phi_true) if self.phi.size else self.phi.copy()
+
+    def __len__(self):
+        return int(self.frame_index.size)
+
+
+def _frame_list(run, frames):
+    return list(range(run.n_frames)) if frames is None else [int(i) for i in frames]
+
+
+def observation_errors(run, front_end=None, frames=None, observations=None) -> ObservationErrors:
+    """Run the front end on ``frames`` (default all) and compare every accepted observation with truth.
+
+    ``observations`` may be given as ``{frame_index: [Observation, ...]}`` to skip the image work.
+    """
+    fe = front_end or MarkerFrontEnd.from_run(run)
+    poses = _frame_poses(run)
+    rows = []
+    for i in _frame_list(run, frames):
+        obs = observations[i] if observations is not None else fe.process(run.frame(i))
+        for o in obs:
+            if o.marker_id not in run.markers:
+                continue
+            rt, pt = true_observation(poses[i], run.markers[o.marker_id])
+            rows.append((i, o.marker_id, rt, pt, o.r, o.phi))
+    a = np.array(rows, dtype=float).reshape(-1, 6)
+    return ObservationErrors(a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2], a[:, 3], a[:, 4], a[:, 5])
+
+
+def marker_corners_world(center_xy, yaw, marker_length) -> np.ndarray:
+    """World ``(4, 3)`` corners (IPPE order) of a floor marker with centre ``center_xy`` and yaw."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    obj = marker_object_points(marker_length)
+    return np.column_stack([center_xy[0] + c * obj[:, 0] - s * obj[:, 1],
+                            center_xy[1] + s * obj[:, 0] + c * obj[:, 1], np.zeros(4)])
+
+
+def markers_in_view(camera: Camera, pose, markers: dict, half_extent: float, margin_px: float = 2.0):
+    """Ids of markers whose whole square (centre ± ``half_extent`` in x and y, any yaw: the circumscribed
+    circle's 8 points) projects inside the image with ``margin_px`` to spare, with their true ranges."""
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    rad = half_extent * math.sqrt(2.0)
+    out = []
+    for mid, (mx, my) in markers.items():
+        dx, dy = mx - x, my - y
+        xr, yr = c * dx + s * dy, -s * dx + c * dy
+        pts = np.column_stack([xr + rad * np.cos(ang), yr + rad * np.sin(ang), np.zeros(8)])
+        uv = camera.project(pts)
+        if np.all(np.isfinite(uv)) and np.all(uv[:, 0] >= margin_px) and np.all(uv[:, 1] >= margin_px) \
+                and np.all(uv[:, 0] <= camera.width - 1 - margin_px) and np.all(uv[:, 1] <= camera.height - 1 - margin_px):
+            out.append((mid, math.hypot(xr, yr)))
+    return out
+
+
+def detection_report(run, front_end=None, frames=None, bins=(0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0),
+                     within: float = 1.5) -> dict:
+    """Detection rate against true range, for markers wholly inside the frame, and the error statistics.
+
+    A marker counts as *wholly in frame* when the circle circumscribing its black square projects inside
+    the image (so the test is independent of the marker's yaw). *Detected* means the front end returned an
+    accepted observation of that id in that frame.
+
+    Returns a dict with ``bins`` (edges, m), ``in_view`` and ``detected`` counts per bin, ``rate`` per bin,
+    ``rate_within`` (all in-view markers with range ≤ ``within``), and for accepted observations with true
+    range ≤ ``within`` and overall: median and 95th percentile of |range error| (m) and |bearing error| (rad),
+    plus ``false_positives`` (accepted ids not in the map or not in view at all) and ``errors``
+    (the :class:`ObservationErrors`).
+    """
+    fe = front_end or MarkerFrontEnd.from_run(run)
+    poses = _frame_poses(run)
+    edges = np.asarray(bins, dtype=float)
+    in_view = np.zeros(edges.size - 1, dtype=int)
+    detected = np.zeros(edges.size - 1, dtype=int)
+    n_within = hit_within = 0
+    obs_by_frame = {}
+    false_pos = 0
+    for i in _frame_list(run, frames):
+        obs = fe.process(run.frame(i))
+        obs_by_frame[i] = obs
+        got = {o.marker_id for o in obs}
+        false_pos += len(got - set(run.markers))
+        for mid, rng in markers_in_view(fe.camera, poses[i], run.markers, 0.5 * fe.marker_length):
+            b = np.searchsorted(edges, rng, side="right") - 1
+            if 0 <= b < in_view.size:
+                in_view[b] += 1
+                detected[b] += mid in got
+            if rng <= within:
+                n_within += 1
+                hit_within += mid in got
+    err = observation_errors(run, fe, list(obs_by_frame), observations=obs_by_frame)
+    near = err.r_true <= within
+
+    def stats(mask):
+        if not np.any(mask):
+            return {"n": 0, "range_median": float("nan"), "range_p95": float("nan"),
+                    "bearing_median": float("nan"), "bearing_p95": float("nan")}
+        re, be = np.abs(err.range_error[mask]), np.abs(err.bearing_error[mask])
+        return {"n": int(mask.sum()), "range_median": float(np.median(re)), "range_p95": float(np.percentile(re, 95)),
+                "bearing_median": float(np.median(be)), "bearing_p95": float(np.percentile(be, 95))}
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(in_view > 0, detected / np.maximum(in_view, 1), np.nan)
+    return {"bins": edges.tolist(), "in_view": in_view.tolist(), "detected": detected.tolist(),
+            "rate": rate.tolist(), "rate_within": hit_within / n_within if n_within else float("nan"),
+            "within": within, "near": stats(near), "all": stats(np.ones_like(near, dtype=bool)),
+            "false_positives": int(false_pos), "errors": err}
+
+
+def format_report(rep: dict) -> str:
+    """A short text table of :func:`detection_report`'s result."""
+    lines = ["range bin [m]   in view  detected  rate"]
+    e = rep["bins"]
+    for k in range(len(rep["in_view"])):
+        rate = rep["rate"][k]
+        lines.append(f"{e[k]:.1f}-{e[k + 1]:.1f}        {rep['in_view'][k]:7d}  {rep['detected'][k]:8d}  "
+                     + ("  -  " if not np.isfinite(rate) else f"{100 * rate:5.1f}%"))
+    lines.append(f"wholly in frame within {rep['within']} m: {100 * rep['rate_within']:.1f}% detected")
+    for key, label in (("near", f"r <= {rep['within']} m"), ("all", "all ranges")):
+        s = rep[key]
+        lines.append(f"{label}: n={s['n']}, |range err| median {100 * s['range_median']:.2f} cm, "
+                     f"p95 {100 * s['range_p95']:.2f} cm; |bearing err| median {math.degrees(s['bearing_median']):.2f} deg, "
+                     f"p95 {math.degrees(s['bearing_p95']):.2f} deg")
+    lines.append(f"false positives: {rep['false_positives']}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ noise model fit (eq. 10)
+def _fit_one(x, e, grid_k, grid_s):
+    """Gaussian maximum likelihood of ``e ~ N(0, max(k x, s)²)`` over a (k, s) grid."""
+    x = np.abs(x)[:, None, None]
+    e2 = (e * e)[:, None, None]
+    sig = np.maximum(grid_k[None, :, None] * x, grid_s[None, None, :])
+    nll = np.sum(np.log(sig) + 0.5 * e2 / sig ** 2, axis=0)
+    i, j = np.unravel_index(np.argmin(nll), nll.shape)
+    return float(grid_k[i]), float(grid_s[j])
+
+
+def _fit_robust(x, e, grid_k, grid_s):
+    keep = np.isfinite(x) & np.isfinite(e)
+    x, e = np.asarray(x, float)[keep], np.asarray(e, float)[keep]
+    if x.size < 3:
+        raise ValueError(f"fit_noise_model needs at least 3 finite errors, got {x.size}")
+    k, s = _fit_one(x, e, grid_k, grid_s)
+    for _ in range(2):  # drop gross outliers (> 5σ of the current fit) and refit
+        sig = np.maximum(k * np.abs(x), s)
+        ok = np.abs(e) <= 5.0 * sig
+        k, s = _fit_one(x[ok], e[ok], grid_k, grid_s)
+    return k, s
+
+
+def fit_noise_model(r, phi, range_errors, bearing_errors) -> dict:
+    """Fit eq. 10 with floors, ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ |φ|, σ_φ,min)``.
+
+    Each of the two models is fitted separately by Gaussian maximum likelihood of the (zero-mean)
+    errors over a log-spaced grid of ``(k, floor)`` (k from 1e-4 to 1, floors from 1e-4 to 1 in the
+    error's unit, 41 × 41 points, then refined twice on finer 21 × 21 grids around the optimum), after two rounds
+    of dropping errors more than 5σ from the current fit (robustness against the odd bad detection).
+    Errors are not centred: a bias is absorbed into the spread, the safe side for a filter.
+
+    Returns ``dict(k_r, k_phi, sigma_r_min, sigma_phi_min)``.
+    """
+    def fit(x, e):
+        gk, gs = np.geomspace(1e-4, 1.0, 41), np.geomspace(1e-4, 1.0, 41)
+        k, s = _fit_robust(x, e, gk, gs)
+        for span in (1.3, 1.05):      # two refinements around the optimum
+            k, s = _fit_robust(x, e, np.geomspace(k / span, k * span, 21), np.geomspace(s / span, s * span, 21))
+        return k, s
+
+    r, phi = np.asarray(r, float).reshape(-1), np.asarray(phi, float).reshape(-1)
+    er, ep = np.asarray(range_errors, float).reshape(-1), np.asarray(bearing_errors, float).reshape(-1)
+    if not (r.size == phi.size == er.size == ep.size):
+        raise ValueError("r, phi, range_errors and bearing_errors must have the same length")
+    k_r, s_r = fit(r, er)
+    k_phi, s_phi = fit(phi, ep)
+    return {"k_r": k_r, "k_phi": k_phi, "sigma_r_min": s_r, "sigma_phi_min": s_phi}
