@@ -232,7 +232,7 @@ def plot_result(result: SlamResult, run, ax=None):
     ax.set_ylabel("y [m]")
     ax.set_title(f"{run.name}: EKF-SLAM from {result.source}")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return ax
 
 

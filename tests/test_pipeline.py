@@ -1,0 +1,81 @@
+"""The main job on the bundled run's precomputed observations meets its targets."""
+
+import numpy as np
+import pytest
+
+from ekfslam_edu import pipeline
+from ekfslam_edu.datasets import load_run
+
+
+@pytest.fixture(scope="module")
+def run():
+    return load_run()
+
+
+@pytest.fixture(scope="module")
+def result(run):
+    return pipeline.run_slam(run, use_frames=False)
+
+
+def test_targets_from_observations(run, result):
+    s = pipeline.summarize(result, run)
+    assert s["markers_mapped"] == s["markers_total"] == len(run.markers)
+    assert s["unknown_ids"] == []
+    assert s["slam_position_rmse"] <= s["dr_position_rmse"] / 3
+    assert s["landmark_rmse"] <= 0.05
+    assert s["slam_heading_rmse"] < s["dr_heading_rmse"]
+    assert 0.5 < s["nis_mean"] < 6.0                       # not wildly inconsistent either way
+    assert s["nis_fraction_in_95"] > 0.7
+
+
+def test_result_shapes_and_synchronisation(run, result):
+    n = run.encoder_t.size
+    assert result.poses.shape == result.dead_reckoning.shape == result.truth.shape == (n, 3)
+    assert result.pose_covs.shape == (n, 3, 3)
+    assert len(result.frame_means) == len(result.frame_landmark_ids) == run.n_frames
+    assert np.allclose(result.poses[0], run.truth_poses[0])
+    # updates are time-ordered and each frame's updates carry that frame's time
+    ts = np.array([t for t, _ in result.updates])
+    assert np.all(np.diff(ts) >= 0) and set(ts) <= set(run.frame_t.tolist())
+    assert len(result.updates) == len(run.observations)
+    # the covariance is a covariance
+    assert np.all(np.linalg.eigvalsh(result.pose_covs[-1]) > 0)
+    ids = result.frame_landmark_ids[-1]
+    assert sorted(ids) == sorted(run.markers) and len(result.frame_means[-1]) == 3 + 2 * len(ids)
+
+
+def test_dead_reckoning_ignores_the_camera(run, result):
+    from ekfslam_edu.motion import dead_reckoning
+    ds_l, ds_r = run.wheel_displacements()
+    dr = dead_reckoning(run.truth_poses[0], ds_l[:500], ds_r[:500], run.wheelbase)
+    assert np.allclose(result.dead_reckoning[:501], dr)
+
+
+def test_gate_and_filter_kwargs_are_passed(run):
+    res = pipeline.run_slam(run, use_frames=False, filter_kwargs={"gate_probability": 0.5})
+    s = pipeline.summarize(res, run)
+    assert s["n_rejected_by_gate"] > 0                       # a 50 % gate rejects many correct updates
+
+
+def test_cli_from_observations_writes_the_figure(tmp_path, capsys):
+    assert pipeline.cli(["--observations", "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "markers mapped" in out and "landmark RMSE" in out
+    assert (tmp_path / "run_room.png").stat().st_size > 10_000
+
+
+def test_cli_reports_a_broken_run(tmp_path, capsys):
+    assert pipeline.cli([str(tmp_path / "nowhere"), "--observations", "--no-progress"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_from_frames_on_the_first_laps_part(run):
+    """Images → ArUco → filter on the first 30 s: the same observations as the precomputed ones."""
+    from ekfslam_edu.vision import MarkerFrontEnd
+    fe = MarkerFrontEnd.from_run(run)
+    for k in range(0, 300, 15):
+        got = fe.process(run.frame(k))
+        want = run.observations.for_frame(k)
+        assert [o.marker_id for o in got] == [o.marker_id for o in want]
+        assert np.allclose([o.r for o in got], [o.r for o in want], atol=2e-6)
