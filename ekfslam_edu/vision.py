@@ -23,8 +23,13 @@ and the marker's shortest side in the image is at least ``min_side_px`` (default
 pose with the lower reprojection error is used; a detection with no plausible pose is dropped.
 Using the floor prior to pick between the two IPPE solutions is what a real floor-marker robot does.
 
-Measured on the bundled run ``data/room`` (see :func:`detection_report`, and ``data/README.md`` for the
-table): see the numbers in ``data/README.md``, section "Vision front end accuracy".
+Measured on the bundled run ``data/room`` with the defaults (:func:`detection_report`; table in
+``data/README.md``): of the markers wholly inside the frame, 95.2 % are detected at 0.5–1.0 m, 99.6 % at
+1.0–1.5 m, 96.8 % at 1.5–2.0 m, 54 % at 2.0–2.5 m and 4 % at 2.5–3.0 m (98.4 % within 1.5 m). Within 1.5 m
+the |range error| has median 0.86 cm and 95th percentile 2.1 cm, the |bearing error| median 0.01° and
+95th percentile 0.04°; over all ranges 1.4 cm / 9.9 cm and 0.01° / 0.07°. Range errors are mostly a bias
+growing with range: ArUco's sub-pixel corners sit ~0.2 px inside a blurred square, so a far marker looks
+slightly small, hence far.
 """
 
 from __future__ import annotations
