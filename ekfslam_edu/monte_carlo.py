@@ -112,10 +112,10 @@ class WorldConfig:
                     sigma_r_min=self.sigma_r_min, sigma_phi_min=self.sigma_phi_min)
 
 
-#: A harder, longer world in which EKF-SLAM's heading overconfidence (Bailey et al. 2006) shows:
-#: large heading noise (short wheelbase, k = 0.1), few landmarks, a short camera range, six loops.
-HARD_CONFIG = dict(n_steps=1500, n_landmarks=6, k=0.1, wheelbase=0.16, max_range=1.5,
-                   sigma_phi_min=math.radians(2.0), k_phi=0.05)
+#: A harder, longer world in which EKF-SLAM's heading overconfidence (Bailey et al. 2006; Huang et al.
+#: 2008) shows: six times the odometry noise (k = 0.03, heading σ reaching ~6°), only six landmarks
+#: (about half an observation per step) and four loops. The same world with small noise stays consistent.
+HARD_CONFIG = dict(n_steps=1000, n_landmarks=6, k=0.03)
 
 
 # ---------------------------------------------------------------------------------- vectorised models
@@ -155,7 +155,8 @@ class World:
     """``n_runs`` noisy realisations of one seeded world; every array's first axis is the run.
 
     ``controls[t] = (Δs_l, Δs_r)`` are the encoder readings of step ``t+1`` (the same in every run:
-    the commanded path); ``true_poses[j, t]`` is run ``j``'s pose after ``t`` steps (``t = 0`` is the
+    the commanded path); ``true_controls[j, t]`` what run ``j``'s wheels really did;
+    ``true_poses[j, t]`` is run ``j``'s pose after ``t`` steps (``t = 0`` is the
     start); ``seen[j, t, i]`` says landmark ``i`` was observed after step ``t+1`` as ``z[j, t, i]``.
     """
 
@@ -165,6 +166,7 @@ class World:
     controls: np.ndarray             # (T, 2) measured [Δs_l, Δs_r]
     pose0: np.ndarray                # (3,) the filter's initial mean
     P0: np.ndarray                   # (3, 3) the filter's initial covariance
+    true_controls: np.ndarray        # (R, T, 2) what the wheels really did: controls + N(0, Σ_u)
     true_poses: np.ndarray           # (R, T+1, 3)
     seen: np.ndarray                 # (R, T, N) bool
     z: np.ndarray                    # (R, T, N, 2) (r, φ); NaN where not seen
@@ -218,13 +220,13 @@ def simulate_world(seed: int = 0, n_steps: int | None = None, n_landmarks: int |
     P0 = np.diag(std0 ** 2)
 
     # truth: start ~ N(pose0, P0); true wheel displacements = measured + N(0, Σ_u(measured))
-    w = rng.standard_normal((R, T, 2)) * (cfg.k * np.abs(controls))
+    true_controls = controls + rng.standard_normal((R, T, 2)) * (cfg.k * np.abs(controls))
     true_poses = np.empty((R, T + 1, 3))
     true_poses[:, 0] = pose0 + rng.standard_normal((R, 3)) * std0
     true_poses[:, 0, 2] = wrap_angle(true_poses[:, 0, 2])
     for t in range(T):
-        true_poses[:, t + 1] = odometry_step_batch(true_poses[:, t], controls[t, 0] + w[:, t, 0],
-                                                   controls[t, 1] + w[:, t, 1], cfg.wheelbase)
+        true_poses[:, t + 1] = odometry_step_batch(true_poses[:, t], true_controls[:, t, 0],
+                                                   true_controls[:, t, 1], cfg.wheelbase)
 
     # observations from the true poses after each step
     r, phi = observe_batch(true_poses[:, 1:], landmarks)            # (R, T, N)
@@ -234,7 +236,7 @@ def simulate_world(seed: int = 0, n_steps: int | None = None, n_landmarks: int |
     z = np.stack([r + s_r * v[..., 0], wrap_angle(phi + s_phi * v[..., 1])], axis=-1)
     seen &= z[..., 0] > 0                                           # a range must stay positive
     z[~seen] = np.nan
-    return World(cfg, int(seed), landmarks, controls, pose0, P0, true_poses, seen, z)
+    return World(cfg, int(seed), landmarks, controls, pose0, P0, true_controls, true_poses, seen, z)
 
 
 # ---------------------------------------------------------------------------------- the filter
@@ -290,7 +292,7 @@ def pose_nees(poses, pose_covs, true_poses) -> np.ndarray:
     return np.sum(w * w, axis=-1)
 
 
-def horizon(inside, window: int = 50, min_fraction: float = 0.9, steps=None):
+def horizon(inside, window: int = 100, min_fraction: float = 0.9, steps=None):
     """First step at which fewer than ``min_fraction`` of the last ``window`` steps were inside.
 
     ``inside`` is a boolean (or NaN-able float) array over steps; NaN entries (no data) are skipped.
@@ -400,7 +402,7 @@ def _nis_bounds(counts: np.ndarray, confidence: float):
 
 
 def monte_carlo(n_runs: int = 50, n_steps: int = 300, seed: int = 0, n_landmarks: int | None = None,
-                filter_kwargs: dict | None = None, *, confidence: float = 0.95, window: int = 50,
+                filter_kwargs: dict | None = None, *, confidence: float = 0.95, window: int = 100,
                 min_fraction: float = 0.9, config: WorldConfig | None = None, **world_overrides) -> MonteCarloResult:
     """Run the filter on ``n_runs`` seeded realisations of the world and test NEES and NIS.
 
@@ -471,7 +473,7 @@ def _parser() -> argparse.ArgumentParser:
         description="NEES/NIS of EKFSLAM over Monte Carlo runs of the pure-model simulation, with "
                     "chi-square bounds and the horizon where consistency stops holding.")
     p.add_argument("--runs", type=int, default=50, help="Monte Carlo runs (default 50)")
-    p.add_argument("--steps", type=int, default=None, help="steps per run (default 300; 1500 with --hard)")
+    p.add_argument("--steps", type=int, default=None, help="steps per run (default 300; 1000 with --hard)")
     p.add_argument("--seed", type=int, default=0, help="seed of the world and the noise (default 0)")
     p.add_argument("--landmarks", type=int, default=None, help="number of landmarks (default 12; 6 with --hard)")
     p.add_argument("--k", type=float, default=None, help="odometry error growth of the world (default 0.02)")
@@ -481,7 +483,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="scale the filter's k against the world's (< 1: overconfident odometry)")
     p.add_argument("--no-floors", action="store_true",
                    help="filter uses eq. 10 with floors 0 (the world keeps its floors)")
-    p.add_argument("--window", type=int, default=50, help="sliding window of the horizon (default 50 steps)")
+    p.add_argument("--window", type=int, default=100, help="sliding window of the horizon (default 100 steps)")
     p.add_argument("--confidence", type=float, default=0.95, help="two-sided band probability (default 0.95)")
     return p
 

@@ -1,0 +1,121 @@
+"""Checks for notebook 07 (evaluation and consistency).
+
+Exercises:
+
+- ``pose_nees(estimate, truth, cov) -> float``: the NEES ``eᵀ Σ⁻¹ e`` of one pose estimate with the
+  heading error wrapped, compared with :func:`ekfslam_edu.metrics.nees` of
+  :func:`ekfslam_edu.metrics.pose_error`;
+- ``chi2_bounds(dof, runs, confidence) -> (lower, upper)``: the two-sided band for the average of
+  ``runs`` χ²(``dof``) values, compared with :func:`ekfslam_edu.metrics.chi2_bounds`. The learner may
+  use :func:`ekfslam_edu.metrics.chi2_ppf` for the quantiles.
+
+Each check tries to recognise the usual mistakes and says which one it sees.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu import metrics
+from ekfslam_edu.exercises import ExerciseFailed, call, expect_close, passed
+
+
+def _as_float(value, what: str, inputs: str) -> float:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ExerciseFailed(f"{what} for {inputs}: could not read your result as a number ({exc})") from exc
+    if arr.size != 1:
+        raise ExerciseFailed(f"{what} for {inputs}: expected one number, got shape {arr.shape}")
+    out = float(arr.reshape(()))
+    if not np.isfinite(out):
+        raise ExerciseFailed(f"{what} for {inputs}: got {out}")
+    return out
+
+
+def _random_cov(rng, n: int) -> np.ndarray:
+    A = rng.normal(size=(n, n))
+    scales = np.array([0.1, 0.1, 0.05][:n]) if n == 3 else np.full(n, 0.1)
+    C = A @ A.T / n + 0.2 * np.eye(n)
+    return C * np.outer(scales, scales)
+
+
+def nees_cases():
+    """Seeded ``(estimate, truth, cov)`` cases; two have headings on either side of ±π."""
+    rng = np.random.default_rng(707)
+    cases = []
+    for _ in range(4):
+        cov = _random_cov(rng, 3)
+        truth = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-3, 3)])
+        est = truth + np.linalg.cholesky(cov) @ rng.normal(size=3)
+        cases.append((est, truth, cov))
+    cov = _random_cov(rng, 3)
+    cases.append((np.array([1.0, 2.0, np.pi - 0.02]), np.array([1.05, 1.97, -np.pi + 0.03]), cov))
+    cases.append((np.array([0.0, 0.0, -np.pi + 0.01]), np.array([-0.02, 0.04, np.pi - 0.04]), cov))
+    return cases
+
+
+def check_pose_nees(func) -> None:
+    """Check ``func(estimate, truth, cov) -> float`` against ``metrics.nees(metrics.pose_error(...), cov)``."""
+    cases = nees_cases()
+    for est, truth, cov in cases:
+        inputs = (f"estimate={np.round(est, 3).tolist()}, truth={np.round(truth, 3).tolist()}")
+        got = _as_float(call(func, est.copy(), truth.copy(), cov.copy(), name="pose_nees"), "NEES", inputs)
+        e = metrics.pose_error(est, truth)
+        expected = metrics.nees(e, cov)
+        if np.isclose(got, expected, rtol=1e-7, atol=1e-9):
+            continue
+        raw = est - truth
+        hints = [
+            (float(raw @ np.linalg.solve(cov, raw)),
+             "the heading difference is not wrapped: θ̂ − θ must lie in (−π, π] (use geometry.wrap_angle)"),
+            (float(e @ cov @ e), "you multiplied by Σ instead of Σ⁻¹ (solve Σ w = e, then eᵀw)"),
+            (float(e @ e), "the covariance is missing: NEES is eᵀ Σ⁻¹ e, not eᵀ e"),
+            (float(np.sqrt(e @ np.linalg.solve(cov, e))), "that is the Mahalanobis distance; NEES is its square"),
+            (float(e @ np.linalg.solve(cov, e)) / 3.0, "do not divide by the dimension: the NEES has mean 3 for a pose"),
+            (float(np.sum(e ** 2 / np.diag(cov))), "only the diagonal of Σ was used: the correlations matter"),
+        ]
+        for value, hint in hints:
+            if np.isclose(got, value, rtol=1e-7, atol=1e-9):
+                raise ExerciseFailed(f"NEES for {inputs}: yours {got:.6g}, expected {expected:.6g} — {hint}")
+        expect_close(got, expected, "NEES eᵀ Σ⁻¹ e", inputs=inputs)
+    passed(f"pose_nees matches metrics.nees on {len(cases)} seeded cases (two across ±π)")
+
+
+def bounds_cases():
+    return [(3, 1, 0.95), (3, 50, 0.95), (2, 1, 0.95), (2, 250, 0.95), (1, 10, 0.99), (3, 20, 0.9)]
+
+
+def check_chi2_bounds(func) -> None:
+    """Check ``func(dof, runs, confidence) -> (lower, upper)`` against :func:`metrics.chi2_bounds`."""
+    cases = bounds_cases()
+    for dof, runs, conf in cases:
+        inputs = f"dof={dof}, runs={runs}, confidence={conf}"
+        got = call(func, dof, runs, conf, name="chi2_bounds")
+        try:
+            got = np.asarray(got, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ExerciseFailed(f"bounds for {inputs}: could not read your result as two numbers ({exc})") from exc
+        if got.size != 2:
+            raise ExerciseFailed(f"bounds for {inputs}: return (lower, upper), got {got.size} numbers")
+        expected = np.array(metrics.chi2_bounds(dof, runs, conf))
+        if np.allclose(got, expected, rtol=1e-6, atol=1e-9):
+            continue
+        tail = 0.5 * (1.0 - conf)
+        hints = [
+            (np.array([metrics.chi2_ppf(tail, dof), metrics.chi2_ppf(1 - tail, dof)]) / runs,
+             "the quantiles need runs·dof degrees of freedom: the sum of runs χ²(dof) values is χ²(runs·dof)"),
+            (np.array([metrics.chi2_ppf(tail, dof * runs), metrics.chi2_ppf(1 - tail, dof * runs)]),
+             "divide by runs: these bound the *sum* of the runs' values, not their average"),
+            (np.array([metrics.chi2_ppf(tail, dof), metrics.chi2_ppf(1 - tail, dof)]),
+             "these are the bounds of a single value; the average of runs values is much tighter"),
+            (np.array([metrics.chi2_ppf(1 - conf, dof * runs), metrics.chi2_ppf(conf, dof * runs)]) / runs,
+             "two-sided: put (1 − confidence)/2 in each tail, not 1 − confidence"),
+            (expected[::-1], "return (lower, upper), in that order"),
+        ]
+        for value, hint in hints:
+            if np.allclose(got, value, rtol=1e-6, atol=1e-9):
+                raise ExerciseFailed(f"bounds for {inputs}: yours {np.round(got, 4).tolist()}, expected "
+                                     f"{np.round(expected, 4).tolist()} — {hint}")
+        expect_close(got, expected, "(lower, upper)", inputs=inputs, rtol=1e-6)
+    passed(f"chi2_bounds matches metrics.chi2_bounds on {len(cases)} cases")
