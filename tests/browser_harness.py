@@ -24,6 +24,7 @@ import base64
 import contextlib
 import hashlib
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -124,6 +125,11 @@ class JupyterServer:
         notif = self.state_dir / "lab-settings" / "@jupyterlab" / "apputils-extension"
         notif.mkdir(parents=True, exist_ok=True)
         (notif / "notification.jupyterlab-settings").write_text('{"fetchNews": "false"}')
+        # Every cell in the DOM (no virtual scrolling), so errors and prompts far below the
+        # fold are seen too.
+        nbext = self.state_dir / "lab-settings" / "@jupyterlab" / "notebook-extension"
+        nbext.mkdir(parents=True, exist_ok=True)
+        (nbext / "tracker.jupyterlab-settings").write_text('{"windowingMode": "none"}')
         env["JUPYTER_PLATFORM_DIRS"] = "1"
         env["PYTHONUNBUFFERED"] = "1"
         bindir = str(Path(sys.executable).parent)
@@ -343,42 +349,85 @@ class NotebookPage:
             stable = stable + 1 if ok else 0
             self.page.wait_for_timeout(200)
 
+    def _menu(self, menu: str, command: str) -> None:
+        page = self.page
+        page.locator(".lm-MenuBar-item", has_text=menu).first.click()
+        page.locator(f"#jp-mainmenu-{menu.lower()}").wait_for()
+        page.locator(
+            f'#jp-mainmenu-{menu.lower()} .lm-Menu-item[data-command="{command}"]'
+        ).first.click()
+
     def run_all(self, timeout_ms: float = 120_000) -> None:
-        """Run → Run All Cells, as a learner would; wait until no cell is queued or running."""
+        """Edit → Clear Outputs of All Cells, then Run → Run All Cells, as a learner would;
+        wait until no cell is queued or running.
+
+        Clearing first means every output on the page afterwards comes from this run (not
+        from the committed notebook), and every prompt reads "[ ]" until its cell has run.
+        """
         page = self.page
         page.locator(".jp-NotebookPanel .jp-Notebook").first.click(position={"x": 5, "y": 5})
-        page.locator(".lm-MenuBar-item", has_text="Run").first.click()
-        page.locator("#jp-mainmenu-run").wait_for()
-        page.locator('#jp-mainmenu-run .lm-Menu-item[data-command="runmenu:run-all"]').first.click()
+        self._menu("Edit", "editmenu:clear-all")
+        page.wait_for_function(
+            r"""() => [...document.querySelectorAll('.jp-NotebookPanel .jp-CodeCell .jp-InputPrompt')]
+                     .every(p => /^\[\s*\]:?$/.test(p.innerText.trim()))""",
+            timeout=10_000,
+        )
+        self._menu("Run", "runmenu:run-all")
         deadline = time.monotonic() + timeout_ms / 1000
-        # First wait for the run to start (a "*" prompt or a busy kernel), briefly.
-        started = time.monotonic() + 5
-        while time.monotonic() < started and not self._running():
-            page.wait_for_timeout(50)
         stable = 0
         while stable < 3:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{self.path}: Run All did not finish in {timeout_ms / 1000:.0f} s")
-            stable = 0 if self._running() else stable + 1
-            page.wait_for_timeout(200)
+            stable = 0 if (self._running() or not self._started()) else stable + 1
+            page.wait_for_timeout(150)
+
+    def _started(self) -> bool:
+        """Some code cell has an execution count (after the clear, only this run sets one)."""
+        prompts = self.page.locator(".jp-NotebookPanel .jp-CodeCell .jp-InputPrompt").all_inner_texts()
+        return any(re.search(r"\[\s*\d+\s*\]", t) for t in prompts) or not prompts
 
     def _running(self) -> bool:
         busy = self.kernel_status() != "idle"
-        prompts = self.page.locator(".jp-Cell .jp-InputPrompt").all_inner_texts()
+        prompts = self.page.locator(".jp-NotebookPanel .jp-CodeCell .jp-InputPrompt").all_inner_texts()
         return busy or any("*" in t for t in prompts)
 
     # -- what the page shows ----------------------------------------------------------
     def cell_errors(self) -> list[str]:
         """Text of every error shown in a cell output (tracebacks, stderr with 'Error')."""
         out = []
-        for text in self.page.locator(ERROR_OUTPUT_SELECTOR).all_inner_texts():
+        for text in self.page.locator(f".jp-NotebookPanel {ERROR_OUTPUT_SELECTOR}").all_inner_texts():
             if "Traceback" in text or "Error" in text:
                 out.append(text.strip())
         # A widget that failed to render says so in place of the widget.
-        for text in self.page.locator(".jp-OutputArea-output").all_inner_texts():
+        for text in self.page.locator(".jp-NotebookPanel .jp-OutputArea-output").all_inner_texts():
             if "Error displaying widget" in text:
                 out.append(text.strip())
         return out
+
+    def log_console(self) -> list[tuple[str, str]]:
+        """View → Show Log Console; ``[(level, text)]`` logged for this notebook.
+
+        Where the kernel's output goes when no cell owns it: a widget callback that raises
+        outside its ``Output`` ends up here (and nowhere a learner would look).
+        """
+        page = self.page
+        page.locator(".lm-MenuBar-item", has_text="View").first.click()
+        page.locator("#jp-mainmenu-view .lm-Menu-item", has_text="Show Log Console").first.click()
+        panel = page.locator(".jp-LogConsolePanel").first
+        panel.wait_for(timeout=10_000)
+        page.wait_for_timeout(500)
+        return panel.evaluate(
+            """(panel, path) => {
+                const area = panel.querySelector(`.jp-OutputArea[id="source:${path}"]`);
+                if (!area) return [];
+                return [...area.querySelectorAll('.jp-OutputArea-child')].map(child => {
+                    const p = child.querySelector('[data-log-level]');
+                    const o = child.querySelector('.jp-OutputArea-output');
+                    return [p ? p.dataset.logLevel : '', o ? o.innerText : child.innerText];
+                });
+            }""",
+            self.path,
+        )
 
     def console_errors(self) -> list[ConsoleMessage]:
         return [
@@ -587,6 +636,8 @@ class NotebookReport:
     screenshot: Path | None
     kernel_values: dict | None = None
     mismatches: list[str] = field(default_factory=list)
+    log_errors: list[str] = field(default_factory=list)  # Log Console, level error/critical
+    log_warnings: list[str] = field(default_factory=list)
 
 
 def exercise_notebook(
@@ -643,10 +694,13 @@ def exercise_notebook(
             groups[0].scroll_into_view_if_needed()
         if screenshot is not None:
             nb.screenshot(screenshot)
+        log = nb.log_console()
         nb.close_without_saving()
         return NotebookReport(
             path, errors, nb.console_errors(), len(groups), n_sliders, checks, screenshot,
             kernel_values, mismatches,
+            [t.strip() for lvl, t in log if lvl in ("error", "critical")],
+            [t.strip() for lvl, t in log if lvl == "warning"],
         )
     finally:
         page.close()

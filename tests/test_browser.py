@@ -11,9 +11,9 @@ notebook in JupyterLab.  This test does what the learner does:
   that the page logs no JavaScript error (the widget manager logs there when a view fails);
 * save a screenshot per notebook to ``artifacts/browser/<notebook>.png``.
 
-Two self-tests on generated notebooks prove the harness can tell: one whose slider redraws a
-plot (must pass), one with a deliberately broken cell and one whose slider redraws nothing (both
-must be caught).
+Self-tests on generated notebooks prove the harness can tell: one whose slider redraws a plot
+(must pass); a deliberately broken cell, a slider that redraws nothing and a callback that
+raises where only the Log Console sees it (all three must be caught).
 
 Run: ``MPLBACKEND=Agg python -m pytest -m browser tests/test_browser.py -v``.  It needs Debian's
 Chromium at /usr/bin/chromium (``.ci/run`` installs it with apt-get); without it the tests skip
@@ -85,28 +85,46 @@ def _params():
 # ---------------------------------------------------------------------------------------
 
 # The course's widget style: a VBox of sliders plus an Output that is cleared and redrawn
-# with a new inline matplotlib figure on every change.
-_SLIDER_PLOT = """\
+# with a new inline matplotlib figure on every change.  One function makes three variants,
+# so that one notebook (one page load, one kernel) serves three self-tests.
+_SLIDER_PLOT_SETUP = """\
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import display
 
-freq = widgets.FloatSlider(value=1.0, min=0.1, max=5.0, step=0.1, description="freq")
-out = widgets.Output()
 
-def draw(change=None):
-    with out:
-        out.clear_output(wait=True)
-        fig, ax = plt.subplots(figsize=(4, 2.5))
-        x = np.linspace(0, 2 * np.pi, 200)
-        ax.plot(x, np.sin(freq.value * x))
-        ax.set_title(f"freq = {freq.value:.1f}")
-        plt.show()
+def sine_widget(name, wiring):
+    freq = widgets.FloatSlider(value=1.0, min=0.1, max=5.0, step=0.1, description=name)
+    out = widgets.Output()
 
-{observe}draw()
-display(widgets.VBox([freq, out]))
+    def draw(change=None):
+        with out:
+            out.clear_output(wait=True)
+            fig, ax = plt.subplots(figsize=(4, 2))
+            x = np.linspace(0, 2 * np.pi, 200)
+            ax.plot(x, np.sin(freq.value * x))
+            ax.set_title(f"{name}: freq = {freq.value:.1f}")
+            plt.show()
+
+    def explode(change):
+        raise ValueError("callback exploded")
+
+    if wiring == "redraw":
+        freq.observe(draw, names="value")
+    elif wiring == "explode":
+        freq.observe(explode, names="value")
+    # wiring == "none": the slider moves, nothing listens
+    draw()
+    return widgets.VBox([freq, out])
 """
+
+# widget group (in page order) → what the harness must conclude about it
+SELFTEST_GROUPS = {
+    "redraws": "redraw",  # moving the slider redraws the plot: passes every check
+    "static": "none",  # the slider is wired to nothing: the plot must be seen NOT to change
+    "explodes": "explode",  # the callback raises outside its Output: only the Log Console shows it
+}
 
 
 def _write_notebook(path: Path, *sources: str) -> None:
@@ -125,8 +143,9 @@ def _write_notebook(path: Path, *sources: str) -> None:
 def _make_selftest_notebooks(folder: Path) -> None:
     folder.mkdir(parents=True)
     _write_notebook(
-        folder / "redraws.ipynb",
-        _SLIDER_PLOT.replace("{observe}", 'freq.observe(draw, names="value")\n'),
+        folder / "widgets.ipynb",
+        _SLIDER_PLOT_SETUP,
+        *(f"sine_widget({name!r}, {wiring!r})" for name, wiring in SELFTEST_GROUPS.items()),
     )
     _write_notebook(
         folder / "broken.ipynb",
@@ -134,8 +153,6 @@ def _make_selftest_notebooks(folder: Path) -> None:
         'raise RuntimeError("deliberately broken cell")',
         "y = 2",
     )
-    # The slider renders but is wired to nothing: the plot must be seen *not* to change.
-    _write_notebook(folder / "static.ipynb", _SLIDER_PLOT.replace("{observe}", ""))
 
 
 # ---------------------------------------------------------------------------------------
@@ -183,6 +200,8 @@ def _explain(report) -> str:
     lines += [f"  cell error: {e[:600]}" for e in report.cell_errors]
     lines += [f"  console: {m}" for m in report.console_errors]
     lines += [f"  page/kernel disagree: {m}" for m in report.mismatches]
+    lines += [f"  log console error: {e[:600]}" for e in report.log_errors]
+    lines += [f"  log console warning: {e[:300]}" for e in report.log_warnings]
     if report.screenshot:
         lines.append(f"  screenshot: {report.screenshot}")
     return "\n".join(lines)
@@ -193,21 +212,53 @@ def _explain(report) -> str:
 # ---------------------------------------------------------------------------------------
 
 
-def test_harness_detects_plot_change(browser, served):
+@pytest.fixture(scope="module")
+def selftest(browser, served):
+    """The self-test notebook exercised once; a short redraw timeout (one group never redraws)."""
     report = exercise_notebook(
-        browser, served, "harness-selftest/redraws.ipynb", ARTIFACTS / "selftest-redraws.png"
+        browser,
+        served,
+        "harness-selftest/widgets.ipynb",
+        ARTIFACTS / "selftest-widgets.png",
+        redraw_timeout_ms=4_000,
     )
+    checks = {c.label: c for c in report.checks}
+    assert report.groups == len(SELFTEST_GROUPS) and list(checks) == list(SELFTEST_GROUPS), (
+        _explain(report)
+    )
+    return report, checks
+
+
+def test_harness_detects_plot_change(selftest):
+    report, checks = selftest
     why = _explain(report)
     assert report.cell_errors == [], why
     assert report.console_errors == [], why
-    assert report.groups == 1 and report.sliders == 1, why
-    (check,) = report.checks
+    check = checks["redraws"]
     assert check.moved, why
     assert check.images_before, why
     assert check.redrew, why
     assert len(check.images_after) == 1, why
-    assert report.kernel_values == {"freq": [check.value_after]}, why
+    assert report.kernel_values is not None, why
+    assert report.kernel_values["redraws"] == [check.value_after], why
     assert report.mismatches == [], why
+
+
+def test_harness_detects_plot_that_does_not_redraw(selftest):
+    report, checks = selftest
+    why = _explain(report)
+    check = checks["static"]
+    assert check.moved, why
+    assert check.images_before and not check.redrew, why
+
+
+def test_harness_detects_callback_error_in_log_console(selftest):
+    report, checks = selftest
+    why = _explain(report)
+    assert not checks["explodes"].redrew, why
+    assert report.cell_errors == [], why
+    assert len(report.log_errors) >= 1, why
+    assert all("callback exploded" in e for e in report.log_errors), why
 
 
 def test_harness_detects_broken_cell(browser, served):
@@ -216,17 +267,6 @@ def test_harness_detects_broken_cell(browser, served):
     assert any(
         "RuntimeError" in e and "deliberately broken cell" in e for e in report.cell_errors
     ), why
-
-
-def test_harness_detects_plot_that_does_not_redraw(browser, served):
-    report = exercise_notebook(
-        browser, served, "harness-selftest/static.ipynb", redraw_timeout_ms=4_000
-    )
-    why = _explain(report)
-    assert report.cell_errors == [], why
-    (check,) = report.checks
-    assert check.moved, why
-    assert check.images_before and not check.redrew, why
 
 
 # ---------------------------------------------------------------------------------------
@@ -255,6 +295,9 @@ def test_notebook_widgets_in_browser(browser, served, name):
         assert len(check.images_after) == len(check.images_before), (
             f"the number of plots changed after moving a slider (figures piling up?):\n{why}"
         )
+    assert report.log_errors == [], (
+        f"the kernel logged errors no cell shows (a widget callback raised?):\n{why}"
+    )
     assert report.kernel_values is not None, f"could not ask the kernel for its sliders:\n{why}"
     assert report.mismatches == [], (
         f"the sliders in the page and in the kernel disagree after moving them:\n{why}"
