@@ -41,6 +41,7 @@ class SlamResult:
     frame_t: np.ndarray            # (M,)
     frame_means: list = field(default_factory=list)          # state mean after each frame
     frame_landmark_ids: list = field(default_factory=list)   # ids in state order after each frame
+    frame_covs: list = field(default_factory=list)           # state covariance after each frame (for replay)
     updates: list = field(default_factory=list)              # [(t, UpdateResult)]
     slam: EKFSLAM | None = None
     wall_time: float = 0.0
@@ -128,6 +129,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
                 res.updates.append((float(frame_t[k]), u))
             res.frame_means.append(slam.mean)
             res.frame_landmark_ids.append(slam.landmark_ids)
+            res.frame_covs.append(slam.cov)
             k += 1
         poses[i] = slam.pose
         covs[i] = slam.pose_cov
