@@ -26,12 +26,10 @@ import hashlib
 import os
 import re
 import secrets
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -77,15 +75,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def tree_digest(root: Path) -> dict[str, str]:
-    """sha256 of every file under ``root`` (to prove the originals were not touched)."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file() and ".ipynb_checkpoints" not in p.parts
-    }
 
 
 class JupyterServer:
@@ -712,14 +701,3 @@ def image_digest(src: str) -> str:
         raw = base64.b64decode(src.split(",", 1)[1] + "==")
         return hashlib.sha256(raw).hexdigest()[:12]
     return hashlib.sha256(src.encode()).hexdigest()[:12]
-
-
-def copy_tree_for_serving(src: Path, dest_root: Path, name: str | None = None) -> Path:
-    """Copy ``src`` to ``dest_root/name`` (without checkpoints) and return the copy."""
-    dest = dest_root / (name or src.name)
-    shutil.copytree(src, dest, ignore=shutil.ignore_patterns(".ipynb_checkpoints", "__pycache__"))
-    return dest
-
-
-def make_tempdir(prefix: str) -> Path:
-    return Path(tempfile.mkdtemp(prefix=prefix))

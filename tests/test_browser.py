@@ -69,15 +69,18 @@ def widget_notebooks() -> list[str]:
     return sorted(p.name for p in NOTEBOOKS.glob("[0-9][0-9]_*.ipynb") if uses_widgets(p))
 
 
-def _params():
+def test_required_widget_notebooks_exist():
+    """01 and 06 must be among the widget notebooks (checked without a browser, so this fails
+    even where Chromium is missing and the browser tests skip)."""
     found = widget_notebooks()
-    params = [pytest.param(name, id=name) for name in found]
-    # A required notebook that does not exist (or has no widgets) yet is a failing case of
-    # its own, never a silently empty parameter set.
-    for pattern, what in REQUIRED_WIDGET_NOTEBOOKS.items():
-        if not any(Path(n).match(pattern + ".ipynb") for n in found):
-            params.append(pytest.param(f"missing:{pattern}", id=f"missing-{pattern[:2]}"))
-    return params
+    missing = [
+        f"notebooks/{pattern}.ipynb ({what})"
+        for pattern, what in REQUIRED_WIDGET_NOTEBOOKS.items()
+        if not any(Path(n).match(pattern + ".ipynb") for n in found)
+    ]
+    assert not missing, (
+        f"no widget notebook {', '.join(missing)}; widget notebooks found: {found or 'none'}"
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -274,14 +277,8 @@ def test_harness_detects_broken_cell(browser, served):
 # ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", _params())
+@pytest.mark.parametrize("name", widget_notebooks())
 def test_notebook_widgets_in_browser(browser, served, name):
-    if name.startswith("missing:"):
-        pattern = name.split(":", 1)[1]
-        pytest.fail(
-            f"no notebook notebooks/{pattern}.ipynb with widgets ({REQUIRED_WIDGET_NOTEBOOKS[pattern]}); "
-            f"widget notebooks found: {widget_notebooks() or 'none'}"
-        )
     stem = Path(name).stem
     report = exercise_notebook(browser, served, f"notebooks/{name}", ARTIFACTS / f"{stem}.png")
     why = _explain(report)
