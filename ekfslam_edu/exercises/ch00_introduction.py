@@ -15,7 +15,7 @@ import numpy as np
 
 from ekfslam_edu import motion
 from ekfslam_edu.exercises import ExerciseFailed, call, passed
-from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.exercises import compare, unpack
 from ekfslam_edu.geometry import wrap_angle
 
 

@@ -10,38 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import motion
-from ekfslam_edu.exercises import ExerciseFailed, call, expect_close, passed
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, expect_close, passed, unpack
 from ekfslam_edu.geometry import wrap_angle
-
-
-def compare(got, expected, what: str, inputs: str, hints=(), atol: float = 1e-9) -> None:
-    """Like :func:`expect_close`, but first test ``got`` against known wrong answers.
-
-    ``hints`` is a sequence of ``(wrong_answer, explanation)``; when ``got`` matches a wrong answer the
-    failure message carries its explanation instead of a bare number.
-    """
-    expected = np.asarray(expected, dtype=float)
-    try:
-        g = np.asarray(got, dtype=float)
-    except (TypeError, ValueError):
-        g = None
-    if g is not None and g.shape == expected.shape and np.all(np.isfinite(g)) \
-            and np.allclose(g, expected, atol=atol, rtol=1e-7):
-        return
-    if g is not None:
-        for wrong, why in hints:
-            wrong = np.asarray(wrong, dtype=float)
-            if wrong.shape == g.shape and np.allclose(g, wrong, atol=atol, rtol=1e-7):
-                raise ExerciseFailed(f"{what} for {inputs}: {why}")
-    expect_close(got, expected, what, inputs=inputs, atol=atol)
-
-
-def unpack(out, n: int, names: str, func_name: str):
-    """The learner's function must return a tuple of ``n`` things."""
-    if not isinstance(out, (tuple, list)) or len(out) != n:
-        raise ExerciseFailed(f"{func_name} must return a tuple ({names}), got {type(out).__name__}"
-                             + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else ""))
-    return out
 
 
 def odometry_cases():

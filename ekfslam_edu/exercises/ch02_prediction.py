@@ -12,7 +12,7 @@ import numpy as np
 
 from ekfslam_edu import motion, textbook
 from ekfslam_edu.exercises import ExerciseFailed, call, passed
-from ekfslam_edu.exercises.ch01_motion import compare
+from ekfslam_edu.exercises import compare
 
 
 def random_state_cov(n_landmarks: int, rng) -> np.ndarray:
