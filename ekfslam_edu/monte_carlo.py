@@ -31,7 +31,17 @@ The statistics
   values of step ``t`` pooled over all runs sum to ``χ²(2 M_t)``. We report their *mean per
   observation* ``ν̄_t`` (expected 2) with the per-step bounds ``chi2_bounds(2, M_t)``.
 - **Horizon**: the first step ``t`` at which fewer than ``min_fraction`` (90 %) of the last ``window``
-  steps lie inside the band (so it is at least ``window``); ``None`` if that never happens.
+  (100) steps lie inside the band (so it is at least ``window``); ``None`` if that never happens.
+
+Reading the numbers
+-------------------
+The averaged NEES is strongly correlated in time: a run's pose error is tied to the errors of the map it
+is localised against, which persist for the whole run (per run, 300 steps carry only a few independent
+NEES samples). The fraction of steps inside the band is therefore close to all-or-nothing, and a correct
+filter fails the 90 % criterion on some seeds by chance: with the default world, seeds 0-19 pass 17 times
+(seed 3, which fails with 50 runs, has a mean NEES of 2.89 ± 0.07 over 500 runs). The NIS of one step is
+nearly independent of the next; a 100-step window of a correct filter dips below 90 % on about 1 seed in 5.
+A filter with k scaled by 0.3, or eq. 10 with floors 0, fails on every seed tried (0-9).
 
 Run it: ``python -m ekfslam_edu consistency --runs 50 --steps 300 --seed 0``.
 """
