@@ -143,13 +143,17 @@ def summarize(result: SlamResult, run) -> dict:
     """Accuracy and consistency of a :class:`SlamResult` against the run's ground truth.
 
     Landmark RMSE compares the map with the true markers directly (no alignment: the map frame is the
-    start pose, which equals the true start pose). NIS statistics use every re-observation the filter
-    accepted; the 95 % bounds are the two-sided χ²(2) quantiles.
+    start pose, which equals the true start pose). Landmark consistency: the NEES ``eᵀ Σ_m⁻¹ e`` (2 dof)
+    of each mapped true marker at the end of the run, its mean (2 for a consistent filter), and the
+    fraction of markers inside their 3σ ellipse (NEES ≤ 9; 98.9 % for a consistent filter). NIS
+    statistics use every re-observation the filter accepted; the 95 % bounds are the two-sided χ²(2)
+    quantiles.
     """
     slam = result.slam
     lms = slam.landmarks
     mapped = [i for i in lms if i in run.markers]
     lm_err = np.array([lms[i] - run.markers[i] for i in mapped]).reshape(-1, 2)
+    lm_nees = np.array([metrics.nees(e, slam.landmark_cov(i)) for i, e in zip(mapped, lm_err)], dtype=float)
     nis = np.array([u.nis for _, u in result.updates if u.nis is not None and u.accepted], dtype=float)
     lo, hi = metrics.chi2_bounds(2, 1, 0.95)
     truth = result.truth
@@ -166,6 +170,9 @@ def summarize(result: SlamResult, run) -> dict:
         "dr_final_position_error": float(np.hypot(*(result.dead_reckoning[-1, :2] - truth[-1, :2]))),
         "landmark_rmse": float(np.sqrt(np.mean(np.sum(lm_err ** 2, axis=1)))) if mapped else float("nan"),
         "landmark_max_error": float(np.max(np.hypot(lm_err[:, 0], lm_err[:, 1]))) if mapped else float("nan"),
+        "landmark_nees": lm_nees,
+        "landmark_nees_mean": float(np.mean(lm_nees)) if mapped else float("nan"),
+        "landmark_fraction_in_3sigma": float(np.mean(lm_nees <= 9.0)) if mapped else float("nan"),
         "n_observations": len(result.updates),
         "n_rejected_by_gate": sum(1 for _, u in result.updates if not u.accepted),
         "nis_mean": float(np.mean(nis)) if nis.size else float("nan"),
@@ -185,11 +192,13 @@ def format_summary(s: dict) -> str:
         f"heading RMSE:      SLAM {math.degrees(s['slam_heading_rmse']):.2f} deg   dead reckoning {math.degrees(s['dr_heading_rmse']):.2f} deg",
         f"final position:    SLAM {100 * s['slam_final_position_error']:.1f} cm   dead reckoning {100 * s['dr_final_position_error']:.1f} cm",
         f"landmark RMSE:     {100 * s['landmark_rmse']:.2f} cm (max {100 * s['landmark_max_error']:.2f} cm)",
+        f"landmark NEES:     mean {s['landmark_nees_mean']:.2f} (2 for a consistent filter), "
+        f"{100 * s['landmark_fraction_in_3sigma']:.0f}% of the true markers inside their 3σ ellipse (98.9% expected)",
         f"observations:      {s['n_observations']} ({s['n_rejected_by_gate']} rejected by the gate)",
         f"NIS:               mean {s['nis_mean']:.2f} (2 for a consistent filter), "
         f"{100 * s['nis_fraction_in_95']:.1f}% inside the 95% chi2(2) bounds "
         f"[{s['nis_bounds_95'][0]:.3f}, {s['nis_bounds_95'][1]:.2f}]",
-        f"wall time:         {s['wall_time']:.1f} s",
+        f"time:              {s['wall_time']:.1f} s elapsed",
     ]
     return "\n".join(lines)
 

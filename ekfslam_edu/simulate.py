@@ -90,6 +90,10 @@ class SimConfig:
         return 2.0 * math.pi * self.wheel_radius / self.ticks_per_rev
 
 
+#: Bins of the noise fit for robot.json (range [m], |bearing| [rad]): see vision.fit_noise_model.
+NOISE_FIT_BINS = (np.arange(0.0, 3.01, 0.25), np.arange(0.0, 1.01, 0.1))
+
+
 def make_camera(cfg: SimConfig) -> Camera:
     f = cfg.focal
     K = np.array([[f, 0.0, (cfg.width - 1) / 2.0 + 3.2], [0.0, f * 1.002, (cfg.height - 1) / 2.0 - 2.1], [0, 0, 1.0]])
@@ -523,7 +527,11 @@ def simulate_run(out, seed: int = 0, cfg: SimConfig | None = None, observations:
         err = vision.observation_errors(run, observations={k: run.observations.for_frame(k)
                                                            for k in range(run.n_frames)})
         if len(err) >= 10:
-            fit = vision.fit_noise_model(err.r_true, err.phi_true, err.range_error, err.bearing_error)
+            # eq. 10 covering the RMS error (bias included) of every 0.25 m range bin and 0.1 rad bearing
+            # bin, with floors from the corners' pixel noise (see data/README.md)
+            fit = vision.fit_noise_model(err.r_true, err.phi_true, err.range_error, err.bearing_error,
+                                         floors=vision.pixel_noise_floors(run.camera, run.marker_length),
+                                         bins=NOISE_FIT_BINS, min_count=min(20, max(1, len(err) // 20)))
             noise.update({key: float(f"{val:.4g}") for key, val in fit.items()})
         else:
             noise.update({"k_r": 0.02, "k_phi": 0.02, "sigma_r_min": 0.01, "sigma_phi_min": 0.01})

@@ -17,19 +17,45 @@ IPPE returns the two poses a square can have (the planar "flip" ambiguity). A po
 1. its RMS reprojection error is at most ``max_reprojection_px`` (default 1.5 px),
 2. the marker centre lies within ``max_height`` (default 0.06 m) of the floor, ``|z_r| ≤ 0.06``,
 3. the marker normal is within ``max_tilt_deg`` (default 20°) of the floor normal (markers lie flat),
-4. the range lies in ``[min_range, max_range]`` (default [0.2, 3.0] m),
+4. the range lies in ``[min_range, max_range]`` (default [0.2, 2.0] m),
 
 and the marker's shortest side in the image is at least ``min_side_px`` (default 8 px). The plausible
 pose with the lower reprojection error is used; a detection with no plausible pose is dropped.
 Using the floor prior to pick between the two IPPE solutions is what a real floor-marker robot does.
+Beyond 2 m the range error grows like r³–r⁴ (RMS 1.4 cm at 2.0–2.25 m, 5 cm at 2.25–2.5 m, 14 cm
+beyond): eq. 10's straight line ``σ_r = k_r r`` cannot cover those without inflating the near ranges
+tenfold, so they are not used.
+
+Corner refinement (``corner_refinement``, default ``"edges"``)
+-------------------------------------------------------------
+ArUco finds the square from its thresholded contour; the corners are then refined. OpenCV's
+``CORNER_REFINE_SUBPIX`` (``cv2.cornerSubPix``) is made for X-shaped (chessboard) corners; at the
+L-shaped corner of a blurred black square it settles ~0.25–0.45 px *inside* the square (measured
+against the true projected corners), so every marker looks small, hence far: a range bias growing with
+distance. ``"edges"`` (:func:`refine_corners_edges`) instead fits straight lines to the four outer edges
+(the centroid of the intensity derivative across each edge, undistorted, total least squares) and
+intersects them: a symmetric blur moves no edge, so the corners are unbiased (0.04–0.06 px RMS within
+1.5 m). Signed range error, median per 0.25 m bin of the true range, every 6th bundled frame:
+
+============  ======  ======  ======  ======  ======  ======  ======  ======
+r [m]         0.50    0.75    1.00    1.25    1.50    1.75    2.00    2.25
+============  ======  ======  ======  ======  ======  ======  ======  ======
+subpix (old)  +0.21   +0.42   +0.83   +1.52   +2.35   +3.59   +7.2    +9.7  cm
+contour       +0.60   +0.96   +1.45   +2.37   +3.55   +5.76   +7.3    +8.0  cm
+apriltag      −0.02   −0.02   −0.03   −0.01   −0.03   +0.14   +0.45   +0.24 cm
+edges         +0.00   −0.00   −0.01   −0.03   +0.01   +0.03   +0.25   +0.02 cm
+============  ======  ======  ======  ======  ======  ======  ======  ======
+
+``subpix`` with other windows (2–6 px, ``relativeCornerRefinmentWinSize`` 0.1–1.0) keeps a bias of
++0.4 to +1.5 cm at 1.25–1.5 m; ``none`` is worse (+2.2 cm at 1.25 m). ``apriltag`` is unbiased too
+(it also fits lines to the edges) but takes 46 ms a frame (over a minute for the run) and detects
+fewer far markers; with ``aprilTagQuadDecimate`` 1.5–2 it is fast but loses more. ``edges`` costs
+~5 ms a frame on top of the detector (the whole ``run`` from frames stays well under 30 s).
 
 Measured on the bundled run ``data/room`` with the defaults (:func:`detection_report`; table in
-``data/README.md``): of the markers wholly inside the frame, 95.2 % are detected at 0.5–1.0 m, 99.6 % at
-1.0–1.5 m, 96.8 % at 1.5–2.0 m, 54 % at 2.0–2.5 m and 4 % at 2.5–3.0 m (98.4 % within 1.5 m). Within 1.5 m
-the |range error| has median 0.86 cm and 95th percentile 2.1 cm, the |bearing error| median 0.01° and
-95th percentile 0.04°; over all ranges 1.4 cm / 9.9 cm and 0.01° / 0.07°. Range errors are mostly a bias
-growing with range: ArUco's sub-pixel corners sit ~0.2 px inside a blurred square, so a far marker looks
-slightly small, hence far.
+``data/README.md``): the detection rate of markers wholly inside the frame is unchanged by the corner
+refinement (98 % within 1.5 m); the range error is now noise, not bias: RMS 0.1 mm at 0.5–0.75 m,
+0.5 mm at 1.0–1.25 m, 2.8 mm at 1.5–1.75 m, 14 mm at 2.0–2.25 m; the bearing error 0.002°–0.01° RMS.
 """
 
 from __future__ import annotations
@@ -170,7 +196,102 @@ def _dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
 
 
+# ------------------------------------------------------------------ edge-line corner refinement
+def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: float = 0.5) -> np.ndarray:
+    """Sub-pixel corners of a detected black square from straight lines fitted to its four outer edges.
+
+    ``corners`` ``(4, 2)`` are the detector's (distorted) pixel corners, in order around the square.
+    For every side, intensity profiles are sampled (bilinearly, every ``step`` px) across the side at
+    about 1 px intervals along it, keeping clear of the corners; on each profile the edge is the centroid
+    of the positive derivative (dark inside → light paper outside) within ``±h`` of the current side,
+    ``h`` = 0.6 of a marker cell across that side, clipped to [1, 3] px. The edge points are undistorted
+    (``cv2.undistortPoints``), a straight line is fitted to each side (total least squares, residuals
+    beyond 3 MAD dropped), adjacent lines are intersected and the corners distorted back. This is
+    repeated ``iterations`` times so the windows end up centred on the edges.
+
+    Why: a blurred straight edge's derivative is symmetric about the true edge, so its centroid — and the
+    fitted line — is unbiased under symmetric blur, whereas ``cv2.cornerSubPix`` (made for X-shaped
+    corners) puts the L-shaped corner of a blurred square ~0.2 px inside it. The corners come back
+    unchanged if a side has too few edge points or a corner would move more than max(3 px, 15 % of
+    the mean side).
+    """
+    img = np.asarray(image)
+    if img.dtype != np.float32:
+        img = img.astype(np.float32)
+    c0 = np.asarray(corners, dtype=float).reshape(4, 2)
+    c = c0.copy()
+    # a corner between an oblique long side and a short side slides along the long side by
+    # 1/sin(angle) times the short side's correction: allow moves up to 3 px or 15 % of a side
+    max_move = max(3.0, 0.15 * float(np.mean(np.hypot(*(c0 - np.roll(c0, -1, axis=0)).T))))
+    K = np.asarray(K, dtype=float)
+    dist = np.asarray(dist, dtype=float)
+    for _ in range(int(iterations)):
+        ctr = c.mean(axis=0)
+        d02, d13 = c[2] - c[0], c[3] - c[1]
+        area = 0.5 * abs(float(d02[0] * d13[1] - d02[1] * d13[0]))
+        X, Y, meta = [], [], []
+        for i in range(4):
+            p, q = c[i], c[(i + 1) % 4]
+            L = float(np.hypot(*(q - p)))
+            if not L > 3.0:
+                return c0
+            d = (q - p) / L
+            n = np.array([d[1], -d[0]])
+            if np.dot(0.5 * (p + q) - ctr, n) < 0:
+                n = -n
+            h = float(np.clip(0.6 * area / L / 6.0, 1.0, 3.0))
+            m = h + 1.0
+            u = np.linspace(m, L - m, max(4, int(L - 2 * m))) if L > 2 * m + 4 else np.linspace(0.3 * L, 0.7 * L, 4)
+            s = np.arange(-h - step, h + step + 1e-9, step)
+            X.append(p[0] + u[:, None] * d[0] + s[None, :] * n[0])
+            Y.append(p[1] + u[:, None] * d[1] + s[None, :] * n[1])
+            meta.append((p, d, n, u, s))
+        # one remap per side (profiles of different lengths); the windows are small
+        lines = []
+        for (p, d, n, u, s), xs, ys in zip(meta, X, Y):
+            prof = cv2.remap(img, xs.astype(np.float32), ys.astype(np.float32), cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+            w = np.maximum(prof[:, 2:] - prof[:, :-2], 0.0)
+            ws = w.sum(axis=1)
+            ok = ws > 1e-3
+            if ok.sum() < 3:
+                return c0
+            off = (w[ok] @ s[1:-1]) / ws[ok]
+            pts = p + u[ok, None] * d + off[:, None] * n
+            und = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+            mu = und.mean(axis=0)
+            nn = np.linalg.svd(und - mu, full_matrices=False)[2][1]
+            res = (und - mu) @ nn
+            mad = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+            keep = np.abs(res - np.median(res)) <= 3.0 * mad + 1e-12
+            if 3 <= keep.sum() < res.size:
+                mu = und[keep].mean(axis=0)
+                nn = np.linalg.svd(und[keep] - mu, full_matrices=False)[2][1]
+            lines.append(np.array([nn[0], nn[1], -float(nn @ mu)]))
+        x = np.array([np.cross(lines[(i - 1) % 4], lines[i]) for i in range(4)])
+        if np.any(np.abs(x[:, 2]) < 1e-12):
+            return c0
+        xy = x[:, :2] / x[:, 2:3]
+        uv, _ = cv2.projectPoints(np.column_stack([xy, np.ones(4)]).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+        new = uv.reshape(4, 2)
+        if not np.all(np.isfinite(new)) or np.max(np.hypot(*(new - c0).T)) > max_move:
+            return c0
+        c = new
+    return c
+
+
 # ------------------------------------------------------------------ front end
+#: ``MarkerFrontEnd.corner_refinement`` → the ArUco detector's ``cornerRefinementMethod``; "edges" detects
+#: with no OpenCV refinement and then runs :func:`refine_corners_edges`.
+CORNER_REFINEMENTS = {
+    "edges": cv2.aruco.CORNER_REFINE_NONE,
+    "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+    "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+    "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
+    "none": cv2.aruco.CORNER_REFINE_NONE,
+}
+
+
 @dataclass
 class MarkerFrontEnd:
     """ArUco detection + IPPE pose + plausibility rule → :class:`Observation` list (see module docstring).
@@ -185,8 +306,9 @@ class MarkerFrontEnd:
     max_height: float = 0.06
     max_tilt_deg: float = 20.0
     min_range: float = 0.2
-    max_range: float = 3.0
+    max_range: float = 2.0
     min_side_px: float = 8.0
+    corner_refinement: str = "edges"
     _detector: object = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -194,8 +316,11 @@ class MarkerFrontEnd:
             raise TypeError(f"camera must be a vision.Camera, got {type(self.camera).__name__}")
         if not float(self.marker_length) > 0:
             raise ValueError(f"marker_length must be > 0, got {self.marker_length}")
+        if self.corner_refinement not in CORNER_REFINEMENTS:
+            raise ValueError(f"corner_refinement must be one of {sorted(CORNER_REFINEMENTS)}, "
+                             f"got {self.corner_refinement!r}")
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementMethod = CORNER_REFINEMENTS[self.corner_refinement]
         params.cornerRefinementWinSize = 4
         params.cornerRefinementMaxIterations = 50
         params.cornerRefinementMinAccuracy = 0.01
@@ -220,7 +345,11 @@ class MarkerFrontEnd:
         corners, ids, _ = self._detector.detectMarkers(img)
         if ids is None or len(ids) == 0:
             return np.zeros(0, dtype=int), np.zeros((0, 4, 2))
-        return ids.reshape(-1).astype(int), np.array(corners, dtype=float).reshape(-1, 4, 2)
+        corners = np.array(corners, dtype=float).reshape(-1, 4, 2)
+        if self.corner_refinement == "edges":
+            f = img.astype(np.float32)
+            corners = np.array([refine_corners_edges(f, c, self.camera.K, self.camera.dist) for c in corners])
+        return ids.reshape(-1).astype(int), corners
 
     def pose(self, marker_id: int, corners) -> MarkerPose:
         """Pose of one detected marker with the rejection rule applied."""
@@ -428,58 +557,155 @@ def format_report(rep: dict) -> str:
     for key, label in (("near", f"r <= {rep['within']} m"), ("all", "all ranges")):
         s = rep[key]
         lines.append(f"{label}: n={s['n']}, |range err| median {100 * s['range_median']:.2f} cm, "
-                     f"p95 {100 * s['range_p95']:.2f} cm; |bearing err| median {math.degrees(s['bearing_median']):.2f} deg, "
-                     f"p95 {math.degrees(s['bearing_p95']):.2f} deg")
+                     f"p95 {100 * s['range_p95']:.2f} cm; |bearing err| median {math.degrees(s['bearing_median']):.4f} deg, "
+                     f"p95 {math.degrees(s['bearing_p95']):.4f} deg")
     lines.append(f"false positives: {rep['false_positives']}")
     return "\n".join(lines)
 
 
 # ------------------------------------------------------------------ noise model fit (eq. 10)
-def _fit_one(x, e, grid_k, grid_s):
-    """Gaussian maximum likelihood of ``e ~ N(0, max(k x, s)²)`` over a (k, s) grid."""
-    x = np.abs(x)[:, None, None]
-    e2 = (e * e)[:, None, None]
-    sig = np.maximum(grid_k[None, :, None] * x, grid_s[None, None, :])
-    nll = np.sum(np.log(sig) + 0.5 * e2 / sig ** 2, axis=0)
-    i, j = np.unravel_index(np.argmin(nll), nll.shape)
-    return float(grid_k[i]), float(grid_s[j])
+def _fit_one(x, e):
+    """Maximum likelihood of ``e ~ N(0, max(k x, s)²)``, ``x ≥ 0``: returns ``(k, s)``.
+
+    With the data sorted by ``x`` and prefix sums of ``e²``, ``log x`` and ``e²/x²``, the exact negative
+    log-likelihood of any ``(k, s)`` costs O(log n): the errors with ``x < s/k`` have ``σ = s``, the rest
+    ``σ = k x``. Candidates: for every split ``j`` of the sorted data the closed-form optimum
+    (``s² = mean e²`` of the first ``j``, ``k² = mean e²/x²`` of the rest); the best is polished on a
+    41 × 41 grid of ±10 % and then ±1 %.
+    """
+    order = np.argsort(x)
+    x, e2 = x[order], (e * e)[order]
+    n = x.size
+    xs = np.maximum(x, 1e-300)
+    c_e2 = np.concatenate([[0.0], np.cumsum(e2)])
+    c_q = np.concatenate([[0.0], np.cumsum(e2 / xs ** 2)])
+    c_lx = np.concatenate([[0.0], np.cumsum(np.log(xs))])
+
+    def nll(k, s):
+        k, s = np.maximum(k, 1e-300), np.maximum(s, 1e-300)
+        j = np.searchsorted(x, s / k, side="left")          # x[:j] < s/k: on the floor
+        return (j * np.log(s) + 0.5 * c_e2[j] / s ** 2
+                + (n - j) * np.log(k) + (c_lx[-1] - c_lx[j]) + 0.5 * (c_q[-1] - c_q[j]) / k ** 2)
+
+    j = np.arange(n + 1)
+    rms = math.sqrt(c_e2[-1] / n) + 1e-300
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(j > 0, np.sqrt(c_e2 / np.maximum(j, 1)), 1e-6 * rms)
+        k = np.where(j < n, np.sqrt((c_q[-1] - c_q) / np.maximum(n - j, 1)), 1e-6 * rms / max(float(x[-1]), 1e-300))
+    b = int(np.argmin(nll(k, s)))
+    kb, sb = float(k[b]), float(s[b])
+    for span in (1.1, 1.01):
+        g = np.geomspace(1 / span, span, 41)
+        K, S = np.meshgrid(kb * g, sb * g, indexing="ij")
+        v = nll(K, S)
+        i0, i1 = np.unravel_index(np.argmin(v), v.shape)
+        kb, sb = float(K[i0, i1]), float(S[i0, i1])
+    return kb, sb
 
 
-def _fit_robust(x, e, grid_k, grid_s):
+def _fit_robust(x, e):
+    x, e = np.abs(np.asarray(x, float)), np.asarray(e, float)
     keep = np.isfinite(x) & np.isfinite(e)
-    x, e = np.asarray(x, float)[keep], np.asarray(e, float)[keep]
+    x, e = x[keep], e[keep]
     if x.size < 3:
         raise ValueError(f"fit_noise_model needs at least 3 finite errors, got {x.size}")
-    k, s = _fit_one(x, e, grid_k, grid_s)
+    k, s = _fit_one(x, e)
     for _ in range(2):  # drop gross outliers (> 5σ of the current fit) and refit
-        sig = np.maximum(k * np.abs(x), s)
-        ok = np.abs(e) <= 5.0 * sig
-        k, s = _fit_one(x[ok], e[ok], grid_k, grid_s)
+        ok = np.abs(e) <= 5.0 * np.maximum(k * x, s)
+        k, s = _fit_one(x[ok], e[ok])
     return k, s
 
 
-def fit_noise_model(r, phi, range_errors, bearing_errors) -> dict:
+def _fit_cover(x, e, edges, floor, min_count):
+    """The least-inflated ``max(k x, s)`` (``s ≥ floor``) that is at least the RMS error of every bin.
+
+    Bins of ``x`` (``edges``) with at least ``min_count`` errors; for every candidate floor (``floor`` and
+    each bin's RMS above it) the smallest covering ``k`` is ``max RMS_b / mean x_b`` over the bins the
+    floor does not cover; the pair with the least count-weighted ``Σ n_b log σ(x̄_b)`` wins.
+    """
+    rows = [(n, xm, rms) for n, xm, rms in _bins(x, e, edges) if n >= min_count]
+    if not rows:
+        raise ValueError(f"fit_noise_model: no bin holds {min_count} errors")
+    n, xm, rms = (np.array(v, dtype=float) for v in zip(*rows))
+    best = None
+    for s in np.unique(np.concatenate([[floor], rms[rms > floor]])):
+        over = rms > s
+        k = float(np.max(rms[over] / np.maximum(xm[over], 1e-12))) if np.any(over) else 0.0
+        cost = float(np.sum(n * np.log(np.maximum(k * xm, s))))
+        if best is None or cost < best[0]:
+            best = (cost, k, float(s))
+    return best[1], best[2]
+
+
+def _bins(x, e, edges):
+    b = np.searchsorted(edges, x, side="right") - 1
+    out = []
+    for i in range(len(edges) - 1):
+        m = b == i
+        if np.any(m):
+            out.append((int(m.sum()), float(np.mean(x[m])), float(np.sqrt(np.mean(e[m] ** 2)))))
+    return out
+
+
+def fit_noise_model(r, phi, range_errors, bearing_errors, floors=(0.0, 0.0), bins=None,
+                    min_count: int = 20) -> dict:
     """Fit eq. 10 with floors, ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ |φ|, σ_φ,min)``.
 
-    Each of the two models is fitted separately by Gaussian maximum likelihood of the (zero-mean)
-    errors over a log-spaced grid of ``(k, floor)`` (k from 1e-4 to 1, floors from 1e-4 to 1 in the
-    error's unit, 41 × 41 points, then refined twice on finer 21 × 21 grids around the optimum), after two rounds
-    of dropping errors more than 5σ from the current fit (robustness against the odd bad detection).
-    Errors are not centred: a bias is absorbed into the spread, the safe side for a filter.
+    Each of the two models is fitted separately by Gaussian maximum likelihood of the errors (exact,
+    through the closed-form optimum of every split of the sorted data, see :func:`_fit_one`; well under
+    a second on 10⁴ errors), after two rounds of dropping errors more than 5σ from the current fit
+    (robustness against the odd bad detection). Errors are **not centred**: a bias is absorbed into the
+    spread, so σ covers the RMS error about zero — the safe side for a filter that assumes zero mean.
+
+    ``floors = (σ_r, σ_φ)`` are lower limits for the fitted floors (m, rad): when the proportional term
+    already covers the nearest data the likelihood cannot see the floor, so it is set from what the
+    sensor can do at best (e.g. the pixel noise of the corners, see :func:`pixel_noise_floors`).
+
+    ``bins = (r_edges, phi_edges)`` switches to a *covering* fit instead (:func:`_fit_cover`): per bin of
+    ``r`` (and of ``|φ|``) the RMS error about zero, and the least-inflated model that is at least that
+    RMS in every bin with ``min_count`` errors. Use it when eq. 10's straight line cannot follow the data
+    (the bundled run's range error grows like r³–r⁴): maximum likelihood then under-covers the far
+    ranges, whose errors are the largest, and the filter turns overconfident there.
 
     Returns ``dict(k_r, k_phi, sigma_r_min, sigma_phi_min)``.
     """
-    def fit(x, e):
-        gk, gs = np.geomspace(1e-4, 1.0, 41), np.geomspace(1e-4, 1.0, 41)
-        k, s = _fit_robust(x, e, gk, gs)
-        for span in (1.3, 1.05):      # two refinements around the optimum
-            k, s = _fit_robust(x, e, np.geomspace(k / span, k * span, 21), np.geomspace(s / span, s * span, 21))
-        return k, s
-
     r, phi = np.asarray(r, float).reshape(-1), np.asarray(phi, float).reshape(-1)
     er, ep = np.asarray(range_errors, float).reshape(-1), np.asarray(bearing_errors, float).reshape(-1)
     if not (r.size == phi.size == er.size == ep.size):
         raise ValueError("r, phi, range_errors and bearing_errors must have the same length")
-    k_r, s_r = fit(r, er)
-    k_phi, s_phi = fit(phi, ep)
-    return {"k_r": k_r, "k_phi": k_phi, "sigma_r_min": s_r, "sigma_phi_min": s_phi}
+    if bins is not None:
+        keep = np.isfinite(r) & np.isfinite(phi) & np.isfinite(er) & np.isfinite(ep)
+        r, phi, er, ep = r[keep], phi[keep], er[keep], ep[keep]
+        k_r, s_r = _fit_cover(np.abs(r), er, np.asarray(bins[0], float), float(floors[0]), min_count)
+        k_phi, s_phi = _fit_cover(np.abs(phi), ep, np.asarray(bins[1], float), float(floors[1]), min_count)
+    else:
+        k_r, s_r = _fit_robust(r, er)
+        k_phi, s_phi = _fit_robust(phi, ep)
+    return {"k_r": k_r, "k_phi": k_phi, "sigma_r_min": max(s_r, float(floors[0])),
+            "sigma_phi_min": max(s_phi, float(floors[1]))}
+
+
+def pixel_noise_floors(camera: Camera, marker_length: float, sigma_px: float = 0.05, r_min: float = 0.5):
+    """Noise floors ``(σ_r,min [m], σ_φ,min [rad])`` implied by a corner noise of ``sigma_px`` pixels.
+
+    Bearing: the marker centre moves by up to ``sigma_px`` (all four corners together), ``σ_φ = σ_px / f``.
+    Range: a side of ``ℓ = f L / r`` pixels measured with ``√2 σ_px`` of noise scales the range by
+    ``√2 σ_px / ℓ``, ``σ_r = r² √2 σ_px / (f L)``, taken at the nearest usable range ``r_min``.
+    The edge-line corners of :func:`refine_corners_edges` have 0.04–0.06 px RMS error against the true
+    projected corners within 1.5 m on the bundled frames, hence the default 0.05 px.
+    """
+    f = float(np.sqrt(camera.K[0, 0] * camera.K[1, 1]))
+    return (float(r_min ** 2 * math.sqrt(2.0) * sigma_px / (f * float(marker_length))), float(sigma_px / f))
+
+
+def binned_rms(x, errors, edges):
+    """Per bin of ``x`` (``edges``): count, median and RMS (about zero, bias included) of ``errors``."""
+    x, errors, edges = np.asarray(x, float), np.asarray(errors, float), np.asarray(edges, float)
+    b = np.searchsorted(edges, x, side="right") - 1
+    rows = []
+    for i in range(edges.size - 1):
+        e = errors[b == i]
+        rows.append((float(edges[i]), float(edges[i + 1]), int(e.size),
+                     float(np.median(e)) if e.size else float("nan"),
+                     float(np.sqrt(np.mean(e * e))) if e.size else float("nan")))
+    return rows

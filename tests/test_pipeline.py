@@ -24,8 +24,20 @@ def test_targets_from_observations(run, result):
     assert s["slam_position_rmse"] <= s["dr_position_rmse"] / 3
     assert s["landmark_rmse"] <= 0.05
     assert s["slam_heading_rmse"] < s["dr_heading_rmse"]
-    assert 0.5 < s["nis_mean"] < 6.0                       # not wildly inconsistent either way
-    assert s["nis_fraction_in_95"] > 0.7
+    assert 0.3 < s["nis_mean"] < 6.0                       # not wildly inconsistent either way
+    assert s["nis_fraction_in_95"] > 0.8
+    # the map is close to consistent: most true markers inside their 3σ ellipse
+    assert s["landmark_fraction_in_3sigma"] >= 0.8
+    assert 0.5 < s["landmark_nees_mean"] < 8.0
+    assert len(s["landmark_nees"]) == s["markers_mapped"]
+
+
+def test_format_summary_states_consistency_and_a_sanitizable_time(run, result):
+    import re
+    text = pipeline.format_summary(pipeline.summarize(result, run))
+    assert "landmark NEES" in text and "3σ ellipse" in text
+    # the notebooks' nbval sanitizer (notebooks/nbval_sanitize.cfg) must find the wall time
+    assert re.search(r"\d+(\.\d+)?\s?(s|ms|µs|us|seconds)\b(?= elapsed| wall)", text)
 
 
 def test_result_shapes_and_synchronisation(run, result):

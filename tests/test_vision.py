@@ -66,6 +66,28 @@ def test_detect_returns_subpixel_corners_in_ippe_order(scene):
         assert np.max(np.linalg.norm(c - uv, axis=1)) < 1.0
 
 
+def test_edge_line_corners_are_unbiased_where_subpix_sits_inside(scene):
+    """cornerSubPix puts a blurred square's L-corners inside it; the edge-line fit does not."""
+    cfg, cam, markers, _, img = scene
+    yaws = {7: 0.4, 12: -1.1, 30: 2.5}
+
+    def radial_offsets(mode):
+        fe = vision.MarkerFrontEnd(cam, cfg.marker_length, cfg.dictionary, corner_refinement=mode)
+        ids, corners = fe.detect(img)
+        out = []
+        for mid, c in zip(ids, corners):
+            uv = cam.project(vision.marker_corners_world(markers[mid], yaws[mid], cfg.marker_length))
+            d = (uv - uv.mean(axis=0)) / np.linalg.norm(uv - uv.mean(axis=0), axis=1, keepdims=True)
+            out.append(np.sum((c - uv) * d, axis=1))                 # > 0: outside the true square
+        return np.concatenate(out)
+
+    edges, subpix = radial_offsets("edges"), radial_offsets("subpix")
+    assert abs(np.mean(edges)) < 0.05 and np.sqrt(np.mean(edges ** 2)) < 0.15
+    assert np.mean(subpix) < -0.1                                     # the bias the default avoids
+    with pytest.raises(ValueError, match="corner_refinement"):
+        vision.MarkerFrontEnd(cam, cfg.marker_length, cfg.dictionary, corner_refinement="magic")
+
+
 def test_rule_rejects_a_pose_off_the_floor(scene):
     cfg, cam, markers, _, img = scene
     # the same image read by a front end that believes the camera is 25 cm higher than it is: every
@@ -112,11 +134,46 @@ def test_fit_noise_model_recovers_known_parameters():
         vision.fit_noise_model(r[:5], phi[:4], er[:5], ep[:5])
 
 
+def test_fit_noise_model_is_fast_and_floors_and_covering_fit_work():
+    import time
+    rng = np.random.default_rng(8)
+    n = 20000
+    r = rng.uniform(0.3, 2.5, n)
+    phi = rng.uniform(-0.6, 0.6, n)
+    er = rng.standard_normal(n) * np.maximum(0.01 * r, 0.004)
+    ep = rng.standard_normal(n) * np.maximum(0.02 * np.abs(phi), 0.003)
+    t0 = time.perf_counter()
+    fit = vision.fit_noise_model(r, phi, er, ep)
+    assert time.perf_counter() - t0 < 3.0
+    assert fit["k_r"] == pytest.approx(0.01, rel=0.1) and fit["sigma_r_min"] == pytest.approx(0.004, rel=0.15)
+    # a floor the data cannot see is raised to the given lower limit, a visible one is kept
+    fit2 = vision.fit_noise_model(r, phi, er, ep, floors=(0.001, 0.05))
+    assert fit2["sigma_r_min"] == pytest.approx(fit["sigma_r_min"]) and fit2["sigma_phi_min"] == 0.05
+    # the covering fit: at least the RMS (bias included) of every bin, and close to it where the model fits
+    edges_r, edges_phi = np.arange(0.0, 2.51, 0.25), np.arange(0.0, 0.61, 0.1)
+    biased = er + 0.003 * r
+    cov = vision.fit_noise_model(r, phi, biased, ep, bins=(edges_r, edges_phi))
+    for lo, hi, cnt, _, rms in vision.binned_rms(r, biased, edges_r):
+        if cnt >= 20:
+            xm = np.mean(r[(r >= lo) & (r < hi)])
+            assert max(cov["k_r"] * xm, cov["sigma_r_min"]) >= rms * (1 - 1e-9)
+    assert 0.01 < cov["k_r"] < 0.0125
+    assert cov["k_phi"] == pytest.approx(0.02, rel=0.15)
+    assert cov["sigma_phi_min"] == pytest.approx(0.003, rel=0.15)
+    # the range error of eq. 10 and the pixel-noise floors
+    sr, sp = vision.pixel_noise_floors(simulate.make_camera(simulate.SimConfig()), 0.15, sigma_px=0.05)
+    assert sp == pytest.approx(0.05 / 560.0, rel=0.01) and 1e-4 < sr < 5e-4
+
+
 def test_detection_report_on_part_of_the_bundled_run():
     from ekfslam_edu.datasets import load_run
     run = load_run()
     rep = vision.detection_report(run, frames=range(0, run.n_frames, 10))
     assert rep["rate_within"] >= 0.95
     assert rep["near"]["range_median"] <= 0.02
+    # no range bias: the median signed error within 1.5 m is well under a millimetre
+    err = rep["errors"]
+    near = err.r_true <= 1.5
+    assert abs(np.median(err.range_error[near])) < 0.001
     assert rep["false_positives"] == 0
     assert sum(rep["in_view"]) > 100
