@@ -50,7 +50,7 @@ edges         +0.00   −0.00   −0.01   −0.03   +0.01   +0.03   +0.25   +0.0
 +0.4 to +1.5 cm at 1.25–1.5 m; ``none`` is worse (+2.2 cm at 1.25 m). ``apriltag`` is unbiased too
 (it also fits lines to the edges) but takes 46 ms a frame (over a minute for the run) and detects
 fewer far markers; with ``aprilTagQuadDecimate`` 1.5–2 it is fast but loses more. ``edges`` costs
-~5 ms a frame on top of the detector (the whole ``run`` from frames stays well under 30 s).
+~7 ms a frame on top of the detector (the whole ``run`` from frames: 22 s instead of 11 s, under 30 s).
 
 Measured on the bundled run ``data/room`` with the defaults (:func:`detection_report`; table in
 ``data/README.md``): the detection rate of markers wholly inside the frame is unchanged by the corner
