@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import motion, textbook
-from ekfslam_edu.exercises import ExerciseFailed, call, passed
-from ekfslam_edu.exercises import compare
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed
 
 
 def random_state_cov(n_landmarks: int, rng) -> np.ndarray:

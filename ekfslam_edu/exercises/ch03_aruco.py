@@ -18,8 +18,7 @@ import cv2
 import numpy as np
 
 from ekfslam_edu import measurement
-from ekfslam_edu.exercises import ExerciseFailed, call, passed
-from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
 from ekfslam_edu.geometry import rot_z, se3, se3_compose, se3_from_rvec_tvec, se3_inverse
 from ekfslam_edu.vision import mount_transform
 

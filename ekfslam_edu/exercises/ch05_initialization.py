@@ -18,8 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import measurement, metrics, motion, textbook
-from ekfslam_edu.exercises import call, passed
-from ekfslam_edu.exercises import compare, unpack
+from ekfslam_edu.exercises import call, compare, passed, unpack
 from ekfslam_edu.exercises.ch02_prediction import random_state_cov
 from ekfslam_edu.geometry import wrap_angle
 from ekfslam_edu.slam import EKFSLAM

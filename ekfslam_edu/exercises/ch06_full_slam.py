@@ -18,8 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ekfslam_edu import metrics, motion, pipeline
-from ekfslam_edu.exercises import ExerciseFailed, call, passed
-from ekfslam_edu.exercises.ch01_motion import compare, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
 from ekfslam_edu.slam import EKFSLAM
 from ekfslam_edu.vision import Observation, true_observation
 
