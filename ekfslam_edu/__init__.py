@@ -1,13 +1,21 @@
 """ekfslam_edu — EKF-SLAM with known data association, taught step by step.
 
-The modules follow the course (see ``shared`` design notes in the README):
+The modules follow the course:
 
 - :mod:`ekfslam_edu.geometry`    angle wrapping, SE(2)/SE(3) helpers
 - :mod:`ekfslam_edu.motion`      odometry step (eq. 1-4) with its Jacobians
 - :mod:`ekfslam_edu.measurement` range-bearing model (eq. 9-13, 16-20) with its Jacobians
+- :mod:`ekfslam_edu.jacobians`   one finite-difference checker for every model
 - :mod:`ekfslam_edu.slam`        :class:`EKFSLAM`, the efficient filter
 - :mod:`ekfslam_edu.textbook`    the literal full-matrix filter (teaching and test oracle)
 - :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS and chi-square bounds
+- :mod:`ekfslam_edu.vision`      camera model, ArUco detection, PnP → (r, φ); noise-model fit
+- :mod:`ekfslam_edu.simulate`    the simulator that recorded ``data/room``
+- :mod:`ekfslam_edu.datasets`    loading and validating a recorded run
+- :mod:`ekfslam_edu.pipeline`    frames → ArUco → EKF-SLAM (``python -m ekfslam_edu run``)
+- :mod:`ekfslam_edu.monte_carlo` NEES/NIS consistency over Monte Carlo runs
+- :mod:`ekfslam_edu.bench`       textbook vs efficient filter timing
+- :mod:`ekfslam_edu.plotting`, :mod:`ekfslam_edu.widgets`, :mod:`ekfslam_edu.exercises`  for the notebooks
 
 Importing the package has no side effects; submodules are imported on use.
 """

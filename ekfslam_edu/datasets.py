@@ -199,7 +199,9 @@ def load_run(path=None) -> Run:
     """Load and validate the run in directory ``path`` (default :data:`DEFAULT_RUN`)."""
     path = DEFAULT_RUN if path is None else Path(path)
     if not path.is_dir():
-        raise ValueError(f"{path}: run directory does not exist")
+        hint = (" (the bundled run lives in the repository's data/ folder: install the course from a "
+                "clone with `pip install -e .`)") if path == DEFAULT_RUN else ""
+        raise ValueError(f"{path}: run directory does not exist{hint}")
 
     enc_p = path / "encoders.csv"
     enc = _read_csv(enc_p, ENCODER_COLUMNS, integer=("ticks_l", "ticks_r"))
