@@ -147,7 +147,10 @@ def summarize(result: SlamResult, run) -> dict:
     of each mapped true marker at the end of the run, its mean (2 for a consistent filter), and the
     fraction of markers inside their 3σ ellipse (NEES ≤ 9; 98.9 % for a consistent filter). NIS
     statistics use every re-observation the filter accepted; the 95 % bounds are the two-sided χ²(2)
-    quantiles.
+    quantiles. Pose consistency: the NEES (3 dof) of the filtered pose at every encoder sample whose
+    covariance is well conditioned (the start, known exactly, and the first steps, whose covariance
+    has rank 2, are skipped), its mean (3 for a consistent
+    filter) and the fraction inside the two-sided 95 % χ²(3) bounds.
     """
     slam = result.slam
     lms = slam.landmarks
@@ -157,6 +160,11 @@ def summarize(result: SlamResult, run) -> dict:
     nis = np.array([u.nis for _, u in result.updates if u.nis is not None and u.accepted], dtype=float)
     lo, hi = metrics.chi2_bounds(2, 1, 0.95)
     truth = result.truth
+    pose_err = metrics.pose_error(result.poses, truth)
+    eig = np.linalg.eigvalsh(result.pose_covs)
+    usable = eig[:, 0] > 1e-9 * eig[:, -1]          # skip the exactly known start and its rank-deficient first steps
+    pose_nees = np.array([metrics.nees(e, c) for e, c in zip(pose_err[usable], result.pose_covs[usable])])
+    plo, phi_ = metrics.chi2_bounds(3, 1, 0.95)
     return {
         "source": result.source,
         "markers_mapped": len(mapped),
@@ -173,6 +181,8 @@ def summarize(result: SlamResult, run) -> dict:
         "landmark_nees": lm_nees,
         "landmark_nees_mean": float(np.mean(lm_nees)) if mapped else float("nan"),
         "landmark_fraction_in_3sigma": float(np.mean(lm_nees <= 9.0)) if mapped else float("nan"),
+        "pose_nees_mean": float(np.mean(pose_nees)) if pose_nees.size else float("nan"),
+        "pose_nees_fraction_in_95": metrics.fraction_inside(pose_nees, plo, phi_) if pose_nees.size else float("nan"),
         "n_observations": len(result.updates),
         "n_rejected_by_gate": sum(1 for _, u in result.updates if not u.accepted),
         "nis_mean": float(np.mean(nis)) if nis.size else float("nan"),
@@ -194,6 +204,8 @@ def format_summary(s: dict) -> str:
         f"landmark RMSE:     {100 * s['landmark_rmse']:.2f} cm (max {100 * s['landmark_max_error']:.2f} cm)",
         f"landmark NEES:     mean {s['landmark_nees_mean']:.2f} (2 for a consistent filter), "
         f"{100 * s['landmark_fraction_in_3sigma']:.0f}% of the true markers inside their 3σ ellipse (98.9% expected)",
+        f"pose NEES:         mean {s['pose_nees_mean']:.2f} (3 for a consistent filter), "
+        f"{100 * s['pose_nees_fraction_in_95']:.1f}% of the samples inside the 95% chi2(3) bounds",
         f"observations:      {s['n_observations']} ({s['n_rejected_by_gate']} rejected by the gate)",
         f"NIS:               mean {s['nis_mean']:.2f} (2 for a consistent filter), "
         f"{100 * s['nis_fraction_in_95']:.1f}% inside the 95% chi2(2) bounds "

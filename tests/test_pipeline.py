@@ -91,3 +91,15 @@ def test_from_frames_on_the_first_laps_part(run):
         want = run.observations.for_frame(k)
         assert [o.marker_id for o in got] == [o.marker_id for o in want]
         assert np.allclose([o.r for o in got], [o.r for o in want], atol=2e-6)
+
+
+def test_pose_nees_exposes_an_overconfident_odometry_model(run, result):
+    honest = pipeline.summarize(result, run)
+    assert 0 < honest["pose_nees_mean"] < 6, honest["pose_nees_mean"]      # near its 3 dof
+    overconfident = pipeline.summarize(pipeline.run_slam(run, use_frames=False,
+                                                         filter_kwargs={"k": run.noise["k"] / 10}), run)
+    assert overconfident["pose_nees_mean"] > 3 * honest["pose_nees_mean"]
+    assert overconfident["pose_nees_fraction_in_95"] < honest["pose_nees_fraction_in_95"]
+    assert len(result.frame_covs) == run.n_frames
+    k = run.n_frames // 2
+    assert result.frame_covs[k].shape[0] == result.frame_means[k].size
