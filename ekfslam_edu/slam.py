@@ -226,19 +226,27 @@ class EKFSLAM:
         PHt = P[:n, cols] @ H_nu.T                       # Σ Hᵀ, n x 2, from five columns only
         S = H_nu @ PHt[cols] + Q
         S = 0.5 * (S + S.T)
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
+        # S = L Lᵀ, the 2x2 Cholesky factor in closed form (np.linalg's per-call overhead dominates at 2x2)
+        l00 = math.sqrt(S[0, 0]) if S[0, 0] > 0 else 0.0
+        l10 = S[1, 0] / l00 if l00 > 0 else 0.0
+        d11 = S[1, 1] - l10 * l10
+        if not (l00 > 0 and d11 > 0 and math.isfinite(d11)):
             raise ValueError(f"innovation covariance S of marker {marker_id} is not positive definite: "
-                             f"{S.tolist()}; check Q and the noise floors") from None
-        w = np.linalg.solve(L, nu)
-        nis = float(w @ w)                               # νᵀ S⁻¹ ν
+                             f"{S.tolist()}; check Q and the noise floors")
+        l11 = math.sqrt(d11)
+        w0 = nu[0] / l00                                 # w = L⁻¹ ν by forward substitution
+        w1 = (nu[1] - l10 * w0) / l11
+        nis = float(w0 * w0 + w1 * w1)                   # νᵀ S⁻¹ ν
         if self.gate is not None and nis > self.gate:
             return UpdateResult(marker_id, False, False, z, z_hat, nu, S, nis)
 
         # K = Σ Hᵀ S⁻¹ = W L⁻¹ with W = Σ Hᵀ L⁻ᵀ; then K S Kᵀ = W Wᵀ
-        W = np.linalg.solve(L, PHt.T).T                  # n x 2
-        K = np.linalg.solve(L.T, W.T).T                  # n x 2
+        W = np.empty((n, 2))
+        W[:, 0] = PHt[:, 0] / l00                        # rows of W: L⁻¹ applied to rows of Σ Hᵀ
+        W[:, 1] = (PHt[:, 1] - l10 * W[:, 0]) / l11
+        K = np.empty((n, 2))
+        K[:, 1] = W[:, 1] / l11                          # K = W L⁻¹: back substitution
+        K[:, 0] = (W[:, 0] - l10 * K[:, 1]) / l00
         mu[:n] += K @ nu
         mu[2] = wrap_angle(mu[2])
         if self.joseph:
