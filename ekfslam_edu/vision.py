@@ -50,7 +50,8 @@ edges         +0.00   −0.00   −0.01   −0.03   +0.01   +0.03   +0.25   +0.0
 +0.4 to +1.5 cm at 1.25–1.5 m; ``none`` is worse (+2.2 cm at 1.25 m). ``apriltag`` is unbiased too
 (it also fits lines to the edges) but takes 46 ms a frame (over a minute for the run) and detects
 fewer far markers; with ``aprilTagQuadDecimate`` 1.5–2 it is fast but loses more. ``edges`` costs
-~7 ms a frame on top of the detector (the whole ``run`` from frames: 22 s instead of 11 s, under 30 s).
+~0.9 ms a marker, ~2 ms a frame on top of the detector (about 3 s of the whole ``run`` from frames, which
+takes ~8 s on 2 cores; it was ~3 ms a marker and ~15 s before the per-side numpy calls were batched).
 
 Measured on the bundled run ``data/room`` with the defaults (:func:`detection_report`; table in
 ``data/README.md``): the detection rate of markers wholly inside the frame is unchanged by the corner
@@ -197,6 +198,28 @@ def _dictionary(name: str):
 
 
 # ------------------------------------------------------------------ edge-line corner refinement
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+
+
+def _median_of_sorted(a) -> float:
+    """The median of a sorted 1-D array: the value ``np.median`` gives, without its per-call overhead."""
+    k = a.size // 2
+    return float(a[k]) if a.size % 2 else 0.5 * (float(a[k - 1]) + float(a[k]))
+
+
+def _tls_line(x, y):
+    """Total-least-squares line through the points ``(x, y)``: ``(mean x, mean y, unit normal x, y)``
+    and the centred coordinates. The normal is the minor eigenvector of the 2x2 scatter matrix
+    ``[[Sxx, Sxy], [Sxy, Syy]]`` in closed form: the major axis lies at ``½ atan2(2 Sxy, Sxx − Syy)``
+    (the same line as the SVD of the centred points, to rounding)."""
+    n = x.size
+    mx, my = float(x.sum()) / n, float(y.sum()) / n
+    dx, dy = x - mx, y - my
+    t = 0.5 * math.atan2(2.0 * float(dx @ dy), float(dx @ dx) - float(dy @ dy))
+    return mx, my, -math.sin(t), math.cos(t), dx, dy
+
+
 def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: float = 0.5) -> np.ndarray:
     """Sub-pixel corners of a detected black square from straight lines fitted to its four outer edges.
 
@@ -214,69 +237,106 @@ def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: flo
     corners) puts the L-shaped corner of a blurred square ~0.2 px inside it. The corners come back
     unchanged if a side has too few edge points or a corner would move more than max(3 px, 15 % of
     the mean side).
+
+    Cost: about 1 ms per marker (3 iterations). The side geometry is scalar Python, the four sides'
+    profiles are sampled by one ``cv2.remap`` and their edge points undistorted by one
+    ``cv2.undistortPoints`` per iteration, each line's normal is the closed-form minor eigenvector of its
+    2x2 scatter matrix (:func:`_tls_line`), medians come from one sort, and the lines are intersected
+    with explicit cross products — per-call overhead of small numpy routines was most of the time.
     """
     img = np.asarray(image)
     if img.dtype != np.float32:
         img = img.astype(np.float32)
     c0 = np.asarray(corners, dtype=float).reshape(4, 2)
-    c = c0.copy()
+    cx, cy = c0[:, 0].tolist(), c0[:, 1].tolist()
     # a corner between an oblique long side and a short side slides along the long side by
     # 1/sin(angle) times the short side's correction: allow moves up to 3 px or 15 % of a side
-    max_move = max(3.0, 0.15 * float(np.mean(np.hypot(*(c0 - np.roll(c0, -1, axis=0)).T))))
+    max_move = max(3.0, 0.15 * sum(math.hypot(cx[i] - cx[i - 1], cy[i] - cy[i - 1]) for i in range(4)) / 4.0)
     K = np.asarray(K, dtype=float)
     dist = np.asarray(dist, dtype=float)
+    step = float(step)
+    c = c0
     for _ in range(int(iterations)):
-        ctr = c.mean(axis=0)
-        d02, d13 = c[2] - c[0], c[3] - c[1]
-        area = 0.5 * abs(float(d02[0] * d13[1] - d02[1] * d13[0]))
-        X, Y, meta = [], [], []
+        ctrx, ctry = (cx[0] + cx[1] + cx[2] + cx[3]) / 4.0, (cy[0] + cy[1] + cy[2] + cy[3]) / 4.0
+        area = 0.5 * abs((cx[2] - cx[0]) * (cy[3] - cy[1]) - (cy[2] - cy[0]) * (cx[3] - cx[1]))
+        sides, rows, width = [], 0, 0
         for i in range(4):
-            p, q = c[i], c[(i + 1) % 4]
-            L = float(np.hypot(*(q - p)))
+            j = (i + 1) % 4
+            px, py = cx[i], cy[i]
+            L = math.hypot(cx[j] - px, cy[j] - py)
             if not L > 3.0:
                 return c0
-            d = (q - p) / L
-            n = np.array([d[1], -d[0]])
-            if np.dot(0.5 * (p + q) - ctr, n) < 0:
-                n = -n
-            h = float(np.clip(0.6 * area / L / 6.0, 1.0, 3.0))
+            dx, dy = (cx[j] - px) / L, (cy[j] - py) / L
+            nx, ny = dy, -dx                                          # outward normal
+            if (0.5 * (px + cx[j]) - ctrx) * nx + (0.5 * (py + cy[j]) - ctry) * ny < 0:
+                nx, ny = -nx, -ny
+            h = min(max(0.6 * area / L / 6.0, 1.0), 3.0)
             m = h + 1.0
-            u = np.linspace(m, L - m, max(4, int(L - 2 * m))) if L > 2 * m + 4 else np.linspace(0.3 * L, 0.7 * L, 4)
+            if L > 2 * m + 4:
+                num, u0, u1 = max(4, int(L - 2 * m)), m, L - m
+            else:
+                num, u0, u1 = 4, 0.3 * L, 0.7 * L
+            u = np.arange(num, dtype=float)                           # np.linspace(a, b, num)
+            u *= (u1 - u0) / (num - 1)
+            u += u0
+            u[-1] = u1
             s = np.arange(-h - step, h + step + 1e-9, step)
-            X.append(p[0] + u[:, None] * d[0] + s[None, :] * n[0])
-            Y.append(p[1] + u[:, None] * d[1] + s[None, :] * n[1])
-            meta.append((p, d, n, u, s))
-        # one remap per side (profiles of different lengths); the windows are small
-        lines = []
-        for (p, d, n, u, s), xs, ys in zip(meta, X, Y):
-            prof = cv2.remap(img, xs.astype(np.float32), ys.astype(np.float32), cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+            sides.append((px, py, dx, dy, nx, ny, u, s, rows))
+            rows += num
+            width = max(width, s.size)
+        # one remap for the four sides: side i fills len(u) rows from r0 and its first len(s) columns
+        # (the rest of a row samples pixel (0, 0) and is ignored)
+        mapx = np.zeros((rows, width), np.float32)
+        mapy = np.zeros((rows, width), np.float32)
+        for px, py, dx, dy, nx, ny, u, s, r0 in sides:
+            mapx[r0:r0 + u.size, :s.size] = (px + u * dx)[:, None] + s * nx
+            mapy[r0:r0 + u.size, :s.size] = (py + u * dy)[:, None] + s * ny
+        prof_all = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        pts, counts = [], []
+        for px, py, dx, dy, nx, ny, u, s, r0 in sides:
+            prof = prof_all[r0:r0 + u.size, :s.size]
             w = np.maximum(prof[:, 2:] - prof[:, :-2], 0.0)
             ws = w.sum(axis=1)
             ok = ws > 1e-3
-            if ok.sum() < 3:
+            n_ok = int(np.count_nonzero(ok))
+            if n_ok < 3:
                 return c0
-            off = (w[ok] @ s[1:-1]) / ws[ok]
-            pts = p + u[ok, None] * d + off[:, None] * n
-            und = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
-            mu = und.mean(axis=0)
-            nn = np.linalg.svd(und - mu, full_matrices=False)[2][1]
-            res = (und - mu) @ nn
-            mad = 1.4826 * float(np.median(np.abs(res - np.median(res))))
-            keep = np.abs(res - np.median(res)) <= 3.0 * mad + 1e-12
-            if 3 <= keep.sum() < res.size:
-                mu = und[keep].mean(axis=0)
-                nn = np.linalg.svd(und[keep] - mu, full_matrices=False)[2][1]
-            lines.append(np.array([nn[0], nn[1], -float(nn @ mu)]))
-        x = np.array([np.cross(lines[(i - 1) % 4], lines[i]) for i in range(4)])
-        if np.any(np.abs(x[:, 2]) < 1e-12):
-            return c0
-        xy = x[:, :2] / x[:, 2:3]
-        uv, _ = cv2.projectPoints(np.column_stack([xy, np.ones(4)]).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+            if n_ok < ws.size:
+                w, ws, u = w[ok], ws[ok], u[ok]
+            off = (w @ s[1:-1]) / ws
+            p = np.empty((n_ok, 2))
+            p[:, 0] = px + u * dx + off * nx
+            p[:, 1] = py + u * dy + off * ny
+            pts.append(p)
+            counts.append(n_ok)
+        und = cv2.undistortPoints(np.concatenate(pts).reshape(-1, 1, 2), K, dist).reshape(-1, 2).T.copy()
+        lines, a = [], 0
+        for n_ok in counts:
+            x, y = und[0, a:a + n_ok], und[1, a:a + n_ok]
+            a += n_ok
+            mx, my, nnx, nny, dx, dy = _tls_line(x, y)
+            res = dx * nnx + dy * nny
+            dev = np.abs(res - _median_of_sorted(np.sort(res)))
+            mad = 1.4826 * _median_of_sorted(np.sort(dev))
+            keep = dev <= 3.0 * mad + 1e-12
+            if 3 <= int(np.count_nonzero(keep)) < n_ok:
+                mx, my, nnx, nny, _, _ = _tls_line(x[keep], y[keep])
+            lines.append((nnx, nny, -(nnx * mx + nny * my)))
+        xyz = np.ones((4, 3))
+        for i in range(4):                       # corner i = lines[i-1] x lines[i] (homogeneous)
+            a0, a1, a2 = lines[i - 1]
+            b0, b1, b2 = lines[i]
+            w3 = a0 * b1 - a1 * b0
+            if abs(w3) < 1e-12:
+                return c0
+            xyz[i, 0] = (a1 * b2 - a2 * b1) / w3
+            xyz[i, 1] = (a2 * b0 - a0 * b2) / w3
+        uv, _ = cv2.projectPoints(xyz.reshape(-1, 1, 3), _ZERO3, _ZERO3, K, dist)
         new = uv.reshape(4, 2)
         if not np.all(np.isfinite(new)) or np.max(np.hypot(*(new - c0).T)) > max_move:
             return c0
         c = new
+        cx, cy = c[:, 0].tolist(), c[:, 1].tolist()
     return c
 
 
