@@ -41,7 +41,7 @@ class SlamResult:
     frame_t: np.ndarray            # (M,)
     frame_means: list = field(default_factory=list)          # state mean after each frame
     frame_landmark_ids: list = field(default_factory=list)   # ids in state order after each frame
-    frame_covs: list = field(default_factory=list)           # state covariance after each frame (for replay)
+    frame_covs: list = field(default_factory=list)           # state covariance after each frame, if recorded
     updates: list = field(default_factory=list)              # [(t, UpdateResult)]
     slam: EKFSLAM | None = None
     wall_time: float = 0.0
@@ -76,7 +76,7 @@ class _Bar:
 
 
 def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs=None,
-             front_end=None) -> SlamResult:
+             front_end=None, record_covariances: bool = False) -> SlamResult:
     """EKF-SLAM over a whole run.
 
     Parameters
@@ -91,6 +91,10 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
         Overrides/additions for :class:`EKFSLAM` (e.g. ``{"gate_probability": 0.999}``, ``{"k": 0.05}``).
     front_end : vision.MarkerFrontEnd, optional
         A configured front end (default ``MarkerFrontEnd.from_run(run)``).
+    record_covariances : bool
+        Keep a copy of the whole state covariance after every frame in ``frame_covs`` (for replaying the
+        run, e.g. :func:`ekfslam_edu.widgets.slam_time_slider`). Off by default: it costs
+        ``frames × n²`` memory that the summary does not need.
     """
     t_start = time.perf_counter()
     kwargs = dict(run.noise)
@@ -129,7 +133,8 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
                 res.updates.append((float(frame_t[k]), u))
             res.frame_means.append(slam.mean)
             res.frame_landmark_ids.append(slam.landmark_ids)
-            res.frame_covs.append(slam.cov)
+            if record_covariances:
+                res.frame_covs.append(slam.cov)
             k += 1
         poses[i] = slam.pose
         covs[i] = slam.pose_cov

@@ -303,5 +303,5 @@ def slam_time_slider(result, run=None, start=None, n_sigma=3.0):
         result.t, result.poses, result.frame_t, result.frame_means, result.frame_landmark_ids,
         truth=_truth_poses(getattr(result, "truth", None)),
         markers=None if run is None else getattr(run, "markers", None),
-        frame_covs=getattr(result, "frame_covs", None), pose_covs=getattr(result, "pose_covs", None),
+        frame_covs=getattr(result, "frame_covs", None) or None, pose_covs=getattr(result, "pose_covs", None),
         start=start, n_sigma=n_sigma)

@@ -3,19 +3,11 @@
 import numpy as np
 import pytest
 
+from checking import fails
 from ekfslam_edu import measurement, motion, textbook
 from ekfslam_edu.exercises import ExerciseFailed
 from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization
 from ekfslam_edu.geometry import wrap_angle
-
-
-def fails(check, func, *fragments):
-    with pytest.raises(ExerciseFailed) as info:
-        check(func)
-    msg = str(info.value)
-    for f in fragments:
-        assert f in msg, msg
-    return msg
 
 
 # ------------------------------------------------------------------ chapter 01

@@ -3,21 +3,11 @@
 import math
 
 import numpy as np
-import pytest
 
+from checking import fails
 from ekfslam_edu import measurement, motion
-from ekfslam_edu.exercises import ExerciseFailed
 from ekfslam_edu.exercises import ch00_introduction, ch03_aruco
 from ekfslam_edu.geometry import se3_compose, se3_from_rvec_tvec, se3_inverse
-
-
-def fails(check, func, *fragments):
-    with pytest.raises(ExerciseFailed) as info:
-        check(func)
-    msg = str(info.value)
-    for f in fragments:
-        assert f in msg, msg
-    return msg
 
 
 # ------------------------------------------------------------------ chapter 00

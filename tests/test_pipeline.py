@@ -100,6 +100,9 @@ def test_pose_nees_exposes_an_overconfident_odometry_model(run, result):
                                                          filter_kwargs={"k": run.noise["k"] / 10}), run)
     assert overconfident["pose_nees_mean"] > 3 * honest["pose_nees_mean"]
     assert overconfident["pose_nees_fraction_in_95"] < honest["pose_nees_fraction_in_95"]
-    assert len(result.frame_covs) == run.n_frames
+    assert result.frame_covs == []                                  # not recorded unless asked
+    replay = pipeline.run_slam(run, use_frames=False, record_covariances=True)
+    assert len(replay.frame_covs) == run.n_frames
     k = run.n_frames // 2
-    assert result.frame_covs[k].shape[0] == result.frame_means[k].size
+    assert replay.frame_covs[k].shape[0] == replay.frame_means[k].size
+    np.testing.assert_array_equal(replay.frame_means[k], result.frame_means[k])

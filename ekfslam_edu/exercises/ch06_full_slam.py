@@ -12,7 +12,6 @@ Two exercises:
 
 from __future__ import annotations
 
-import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -122,7 +121,7 @@ HINTS = {
 def check_slam_loop(func) -> None:
     """Check ``func(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations) -> (frame_means, frame_covs)``."""
     sr = small_run()
-    ref = pipeline.run_slam(_as_run(sr), use_frames=False)
+    ref = pipeline.run_slam(_as_run(sr), use_frames=False, record_covariances=True)
     slam = new_filter(sr)
     out = unpack(call(func, slam, sr.encoder_t.copy(), sr.ds_l.copy(), sr.ds_r.copy(), sr.frame_t.copy(),
                       [list(o) for o in sr.by_frame], name="slam_loop"), 2, "frame_means, frame_covs", "slam_loop")
@@ -145,13 +144,7 @@ def check_slam_loop(func) -> None:
         cov = np.asarray(covs[k], dtype=float)
         if cov.shape != (exp.size, exp.size):
             raise ExerciseFailed(f"frame_covs for {inputs}: shape {cov.shape}, expected {(exp.size, exp.size)}")
-        i = int(np.searchsorted(sr.encoder_t, sr.frame_t[k], side="right")) - 1
-        last_in_interval = k + 1 == n_frames or sr.frame_t[k + 1] >= (sr.encoder_t[i + 1] if i + 1 < sr.encoder_t.size
-                                                                      else math.inf)
-        if last_in_interval:
-            compare(cov[:3, :3], ref.pose_covs[i], "pose block of the covariance after the frame", inputs, atol=1e-12)
-    compare(np.asarray(covs[-1], dtype=float), ref.slam.cov, "covariance after the last frame",
-            f"frame {n_frames - 1}", atol=1e-12)
+        compare(cov, ref.frame_covs[k], "covariance after the frame", inputs, atol=1e-12)
     passed(f"slam_loop matches pipeline.run_slam on {n_frames} frames of a seeded run "
            "(frames at, between and within encoder samples)")
 
