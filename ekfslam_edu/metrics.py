@@ -157,3 +157,33 @@ def fraction_inside(values, lower, upper) -> float:
     if not np.any(ok):
         raise ValueError("fraction_inside needs at least one finite value")
     return float(np.mean((v[ok] >= lower[ok]) & (v[ok] <= upper[ok])))
+
+
+def rigid_alignment_2d(source, target) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation ``R`` (2x2, det +1) and translation ``t`` minimising ``Σ |R sᵢ + t − tᵢ|²`` (Umeyama/Horn).
+
+    EKF-SLAM's map frame is the start pose, so its gauge (where the origin is and which way x points)
+    is free; comparing with truth in another frame needs this least-squares alignment first. Any
+    number reported after it must say "aligned". Needs at least two distinct points.
+    """
+    src, tgt = _paired(source, target, 2, "rigid_alignment_2d")
+    src, tgt = src[..., :2].reshape(-1, 2), tgt[..., :2].reshape(-1, 2)
+    if len(src) < 2:
+        raise ValueError(f"rigid_alignment_2d needs at least 2 point pairs, got {len(src)}")
+    cs, ct = src.mean(axis=0), tgt.mean(axis=0)
+    A, B = src - cs, tgt - ct
+    # the optimal angle of a 2-D rotation in closed form: atan2 of the summed cross and dot products
+    angle = math.atan2(float(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0])), float(np.sum(A * B)))
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    return R, ct - R @ cs
+
+
+def apply_alignment_2d(R, t, points) -> np.ndarray:
+    """``R p + t`` for ``(N, 2)`` points, or for ``(N, 3)`` poses (then the heading is rotated too)."""
+    p = np.array(points, dtype=float)
+    out = p.copy()
+    out[..., :2] = p[..., :2] @ np.asarray(R).T + t
+    if p.shape[-1] >= 3:
+        out[..., 2] = wrap_angle(p[..., 2] + math.atan2(R[1, 0], R[0, 0]))
+    return out

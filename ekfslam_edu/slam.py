@@ -178,6 +178,42 @@ class EKFSLAM:
         """The filter's measurement noise ``Q`` for an observation ``(r, φ)`` (eq. 10 with floors)."""
         return measurement.measurement_noise(r, phi, self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)
 
+    # ------------------------------------------------------------ for data association (no state change)
+    def predicted_observation(self, marker_id, Q=None):
+        """``(ẑ, S)`` of a mapped marker: the expected ``(r, φ)`` and its innovation covariance.
+
+        ``S = H Σ Hᵀ + Q`` (eq. 14-15) with ``Q`` from the noise model at ``ẑ`` unless given. Data
+        association compares observations with this before deciding which landmark they belong to;
+        the state is not changed.
+        """
+        i = self.index(marker_id)
+        cols = [0, 1, 2, i, i + 1]
+        z_hat, H_nu = measurement.observe(self._mu[:3], self._mu[i:i + 2])
+        if Q is None:
+            Q = self.noise(z_hat[0], z_hat[1])
+        S = H_nu @ self._cov[np.ix_(cols, cols)] @ H_nu.T + Q
+        return z_hat, 0.5 * (S + S.T)
+
+    def remove_landmark(self, marker_id) -> None:
+        """Delete a landmark from the state (its rows and columns of ``X`` and ``Σ``), O(n²).
+
+        Marginalising a Gaussian is just dropping its rows and columns; data association uses it to
+        discard provisional landmarks that were never confirmed (Probabilistic Robotics, 10.3.3).
+        """
+        i = self.index(marker_id)
+        n = self._n
+        keep = np.r_[0:i, i + 2:n]
+        self._mu[:n - 2] = self._mu[keep]
+        self._cov[:n - 2, :n - 2] = self._cov[np.ix_(keep, keep)]
+        self._mu[n - 2:n] = 0.0
+        self._cov[n - 2:n, :] = 0.0
+        self._cov[:, n - 2:n] = 0.0
+        removed = self._slots.pop(int(marker_id))
+        for mid, slot in self._slots.items():
+            if slot > removed:
+                self._slots[mid] = slot - 1
+        self._n = n - 2
+
     # ------------------------------------------------------------ prediction, eq. 5-8
     def predict(self, ds_l, ds_r) -> None:
         """Move the robot by wheel displacements ``ds_l``, ``ds_r`` (metres).
