@@ -4,15 +4,65 @@ Each chapter has its own module (``ekfslam_edu.exercises.ch01_motion`` and so on
 learner's function on seeded inputs, compares with the package's tested implementation, and raises
 :class:`ExerciseFailed` with a message that says *what* is wrong (which output, which input, by how much);
 on success it prints one line starting with ``✓`` so the notebook output is stable under nbval.
+
+The API a chapter module uses (chapters 08 and 09 too)
+------------------------------------------------------
+``@exercise("observe")``
+    Decorates a check ``check_x(func, ...)``. The decorated check returns ``True`` when it passes;
+    when the learner's function is still the student edition's stub (it raises
+    ``NotImplementedError``), it prints one line ``not solved yet — …`` and returns ``False`` so the
+    notebook goes on; on a wrong answer it raises :class:`ExerciseFailed`, which IPython shows in a
+    few lines (no traceback) followed by the hint to ask for. When the learner's function calls
+    another learner function that failed (or is unsolved in) its own check earlier, the message says
+    so first. A notebook uses a learner's function after its check only behind the check::
+
+        if ch00_introduction.check_dead_reckon(my_dead_reckon):
+            mine = my_dead_reckon(...)
+
+``HINTS = {"observe": ["general", "…", "nearly the answer"], …}`` and ``hint = hint_ladder(HINTS)``
+    at module level give the chapter its hint ladder: ``ch04_update.hint("observe")`` prints the next
+    hint of that exercise on each call (the first general, the last nearly the answer; at least three
+    per exercise), ``hint()`` lists the exercises, ``hint("observe", reset=True)`` starts over.
+
+``call(func, *args, name=...)``
+    Calls the learner's function: ``NotImplementedError`` → "not solved yet"; any other exception →
+    :class:`ExerciseFailed` naming the exception, the line of the learner's code that raised it and the
+    arguments by type and shape (never their full values).
+
+``compare(got, expected, what, inputs, hints)``, ``expect_close``, ``unpack``, ``passed``
+    Comparison helpers: ``hints`` pairs known wrong answers with the explanation shown when the
+    learner's result equals one of them.
 """
 
 from __future__ import annotations
+
+import functools
+import sys
+import traceback
+import weakref
 
 import numpy as np
 
 
 class ExerciseFailed(AssertionError):
-    """The learner's function disagrees with the package; the message says where."""
+    """The learner's function disagrees with the package; the message says where.
+
+    IPython shows exceptions that define ``_render_traceback_`` with the lines it returns instead of a
+    traceback: the learner sees the message and where to get a hint, nothing else.
+    """
+
+    exercise: str | None = None     # set by @exercise: the name the hint ladder knows
+    module: str | None = None       # the chapter module's short name, e.g. "ch04_update"
+
+    def _render_traceback_(self):
+        lines = [f"ExerciseFailed: {self}"]
+        if self.exercise and self.module:
+            lines.append(f"(stuck? {self.module}.hint({self.exercise!r}) gives one more hint per call)")
+        return lines
+
+
+class NotSolved(Exception):
+    """The learner's function is still the student edition's stub (it raised ``NotImplementedError``)."""
 
 
 def passed(what: str) -> None:
@@ -20,16 +70,172 @@ def passed(what: str) -> None:
     print(f"✓ {what}")
 
 
+# ------------------------------------------------------------------ hint ladders
+def hint_ladder(hints: dict[str, list[str]]):
+    """Return ``hint(exercise=None, reset=False)`` that prints one more of ``hints[exercise]`` per call.
+
+    The ladder of each exercise is ordered from general to nearly the answer; after the last hint the
+    last one is repeated with a note that there are no more. ``hint()`` lists the exercise names.
+    """
+    for name, ladder in hints.items():
+        if len(ladder) < 3:
+            raise ValueError(f"hints[{name!r}]: at least three hints per exercise, got {len(ladder)}")
+    given = dict.fromkeys(hints, 0)
+
+    def hint(exercise: str | None = None, reset: bool = False) -> None:
+        if exercise is None:
+            print("exercises with hints: " + ", ".join(repr(n) for n in hints))
+            return
+        if exercise not in hints:
+            raise ValueError(f"exercise: unknown name {exercise!r}; this chapter has {', '.join(map(repr, hints))}")
+        if reset:
+            given[exercise] = 0
+        ladder = hints[exercise]
+        k = given[exercise]
+        if k >= len(ladder):
+            print(f"no more hints for {exercise!r}; the last one was:\n  {ladder[-1]}")
+            return
+        given[exercise] = k + 1
+        print(f"hint {k + 1}/{len(ladder)} for {exercise!r}: {ladder[k]}")
+
+    hint.hints = hints
+    return hint
+
+
+# ------------------------------------------------------------------ outcomes of earlier checks
+# learner function → (exercise name, True passed / False failed / None not solved); weak so functions
+# the learner redefines are forgotten with them.
+_outcomes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _called_functions(func):
+    """The learner functions ``func`` calls by global name (and that an earlier check has seen)."""
+    code = getattr(func, "__code__", None)
+    glb = getattr(func, "__globals__", {})
+    if code is None:
+        return []
+    names, stack = set(), [code]
+    while stack:                                   # names used in nested functions and comprehensions too
+        c = stack.pop()
+        names.update(c.co_names)
+        stack.extend(k for k in c.co_consts if hasattr(k, "co_names"))
+    found = []
+    for n in sorted(names):
+        g = glb.get(n)
+        if g is not None and g is not func and not isinstance(g, type):
+            try:
+                if g in _outcomes:
+                    found.append((n, g))
+            except TypeError:                      # not weak-referenceable: not a learner function
+                pass
+    return found
+
+
+def _earlier_problem(func) -> str | None:
+    """Say which earlier exercise ``func`` relies on that did not pass, if any."""
+    for n, g in _called_functions(func):
+        exercise, ok = _outcomes[g]
+        if ok is False:
+            return f"{_name_of(func)} calls {n}, which failed its own check ({exercise!r}): fix that one first"
+        if ok is None:
+            return f"{_name_of(func)} calls {n}, which is not solved yet ({exercise!r}): solve that one first"
+    return None
+
+
+def _name_of(func) -> str:
+    return getattr(func, "__name__", "your function")
+
+
+def exercise(name: str):
+    """Decorate a chapter's ``check_x(func, ...)``: hints on failure, "not solved yet" for a stub.
+
+    See the module docstring. The wrapped check returns ``True`` (passed) or ``False`` (not solved yet)
+    and raises :class:`ExerciseFailed` for a wrong answer.
+    """
+
+    def wrap(check):
+        module = check.__module__.rsplit(".", 1)[-1]
+
+        @functools.wraps(check)
+        def checked(func, *args, **kwargs):
+            try:
+                check(func, *args, **kwargs)
+            except NotSolved as exc:
+                _remember(func, name, None)
+                print(f"not solved yet — {exc}. When you have written it, run this cell again "
+                      f"({module}.hint({name!r}) gives one more hint per call).")
+                return False
+            except ExerciseFailed as exc:
+                _remember(func, name, False)
+                earlier = _earlier_problem(func)
+                if earlier:
+                    exc.args = (f"{earlier}. Meanwhile: {exc}",)
+                exc.exercise, exc.module = name, module
+                raise exc.with_traceback(None) from None
+            _remember(func, name, True)
+            return True
+
+        checked.exercise = name
+        return checked
+
+    return wrap
+
+
+def _remember(func, name, ok) -> None:
+    try:
+        _outcomes[func] = (name, ok)
+    except TypeError:                              # a builtin or another non-referenceable callable
+        pass
+
+
+# ------------------------------------------------------------------ calling the learner's code
+def describe(value) -> str:
+    """A short description of an argument: type and shape, never thousands of characters of values."""
+    if isinstance(value, np.ndarray):
+        return f"array{value.shape}" if value.size > 6 else np.array2string(value, precision=4, separator=", ")
+    if isinstance(value, (bool, int, float, np.floating, np.integer)):
+        return f"{value:.6g}" if isinstance(value, (float, np.floating)) else repr(value)
+    if isinstance(value, (list, tuple, dict)):
+        return f"{type(value).__name__} of {len(value)}"
+    return type(value).__name__
+
+
+def _learner_line(exc: BaseException) -> str:
+    """``line N: <source>`` of the deepest frame outside the package (the learner's code), if any."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    package = __file__.rsplit("exercises", 1)[0]
+    own = [f for f in frames if not f.filename.startswith(package) and "site-packages" not in f.filename
+           and not f.filename.startswith(sys.prefix)]
+    if not own:
+        return ""
+    f = own[-1]
+    src = f" `{f.line.strip()}`" if f.line else ""
+    return f" in {f.name}, line {f.lineno}:{src}"
+
+
+def _shorten(text: str, limit: int = 300) -> str:
+    return text if len(text) <= limit else text[:limit] + f" … ({len(text) - limit} more characters)"
+
+
 def call(func, *args, name: str = "your function"):
-    """Call the learner's function, turning a crash into a readable failure."""
+    """Call the learner's function, turning a crash into a readable failure (see the module docstring)."""
     if not callable(func):
         raise ExerciseFailed(f"{name} must be a function, got {type(func).__name__}")
     try:
         return func(*args)
-    except ExerciseFailed:
+    except (ExerciseFailed, NotSolved):
         raise
-    except Exception as exc:  # the learner's bug, reported with the inputs that triggered it
-        raise ExerciseFailed(f"{name}{args!r} raised {type(exc).__name__}: {exc}") from exc
+    except NotImplementedError as exc:             # the student edition's stub, here or in a function it calls
+        frames = traceback.extract_tb(exc.__traceback__)
+        inner = frames[-1].name if frames else ""
+        own = getattr(func, "__name__", name)
+        if len(frames) > 2 and inner != own and inner in getattr(func, "__globals__", {}):
+            raise NotSolved(f"{own} calls {inner}, which is still a stub (raises NotImplementedError)") from None
+        raise NotSolved(f"{own} still raises NotImplementedError") from None
+    except Exception as exc:  # the learner's bug, reported with where it happened and what it was given
+        given = ", ".join(describe(a) for a in args)
+        raise ExerciseFailed(f"{name}({given}) raised {type(exc).__name__}: {_shorten(str(exc))}"
+                             f"{_learner_line(exc)}") from None
 
 
 def expect_close(got, expected, what: str, *, inputs: str = "", atol: float = 1e-9, rtol: float = 1e-7) -> None:
@@ -38,12 +244,12 @@ def expect_close(got, expected, what: str, *, inputs: str = "", atol: float = 1e
     try:
         got = np.asarray(got, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ExerciseFailed(f"{what}: could not read your result as numbers ({exc})") from exc
+        raise ExerciseFailed(f"{what}: could not read your result as numbers ({_shorten(str(exc))})") from None
     where = f" for {inputs}" if inputs else ""
     if got.shape != expected.shape:
         raise ExerciseFailed(f"{what}{where}: shape {got.shape}, expected {expected.shape}")
     if not np.all(np.isfinite(got)):
-        raise ExerciseFailed(f"{what}{where}: contains NaN or inf: {got.tolist()}")
+        raise ExerciseFailed(f"{what}{where}: contains NaN or inf: {_shorten(str(got.tolist()))}")
     if not np.allclose(got, expected, atol=atol, rtol=rtol):
         diff = np.abs(got - expected)
         k = np.unravel_index(int(np.argmax(diff)), diff.shape) if diff.ndim else ()
