@@ -9,7 +9,10 @@ The modules follow the course:
 - :mod:`ekfslam_edu.slam`        :class:`EKFSLAM`, the efficient filter
 - :mod:`ekfslam_edu.textbook`    the literal full-matrix filter (teaching and test oracle)
 - :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS and chi-square bounds
-- :mod:`ekfslam_edu.vision`      camera model, ArUco detection, PnP → (r, φ); noise-model fit
+- :mod:`ekfslam_edu.camera`      camera model (K, distortion, mount T_rc), projection, the Observation type
+- :mod:`ekfslam_edu.aruco`       ArUco detection, edge-line corner refinement, PnP → (r, φ)
+- :mod:`ekfslam_edu.noise_fit`   fitting eq. 10's noise (with floors) to observation errors
+- :mod:`ekfslam_edu.accuracy`    the front end's observations against a run's ground truth
 - :mod:`ekfslam_edu.simulate`    the simulator that recorded ``data/room``
 - :mod:`ekfslam_edu.datasets`    loading and validating a recorded run
 - :mod:`ekfslam_edu.pipeline`    frames → ArUco → EKF-SLAM (``python -m ekfslam_edu run``)

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ekfslam_edu.vision import Camera, Observation
+from ekfslam_edu.camera import Camera, Observation
 
 DEFAULT_RUN = Path(__file__).resolve().parents[1] / "data" / "room"
 
@@ -56,7 +56,7 @@ def _read_csv(path: Path, columns, integer=(), text=()):
             continue
         if len(row) != len(columns):
             raise ValueError(f"{path}: row {n} has {len(row)} cells, expected {len(columns)}")
-        for c, p in zip(columns, pos):
+        for c, p in zip(columns, pos, strict=True):
             cell = row[p].strip()
             if c in text:
                 if not cell:
@@ -137,7 +137,7 @@ class Observations:
         return int(self.frame_index.size)
 
     def for_frame(self, i) -> list[Observation]:
-        """The observations of frame ``i`` as :class:`vision.Observation` (empty list if none)."""
+        """The observations of frame ``i`` as :class:`camera.Observation` (empty list if none)."""
         return [Observation(int(self.marker_id[k]), float(self.r[k]), float(self.phi[k]))
                 for k in self._by_frame.get(int(i), [])]
 
@@ -242,8 +242,8 @@ def load_run(path=None) -> Run:
     mk = _read_csv(mk_p, MARKER_COLUMNS, integer=("id",))
     if len(set(mk["id"].tolist())) != mk["id"].size:
         raise ValueError(f"{mk_p}: marker ids are not unique")
-    markers = {int(i): np.array([x, y]) for i, x, y in zip(mk["id"], mk["x"], mk["y"])}
-    yaws = {int(i): float(a) for i, a in zip(mk["id"], mk["yaw"])}
+    markers = {int(i): np.array([x, y]) for i, x, y in zip(mk["id"], mk["x"], mk["y"], strict=True)}
+    yaws = {int(i): float(a) for i, a in zip(mk["id"], mk["yaw"], strict=True)}
 
     rb_p = path / "robot.json"
     rb = _read_json(rb_p)

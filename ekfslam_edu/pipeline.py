@@ -83,13 +83,13 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     ----------
     run : :class:`ekfslam_edu.datasets.Run`
     use_frames : bool
-        True: decode every frame and run the vision front end (:class:`vision.MarkerFrontEnd`);
+        True: decode every frame and run the vision front end (:class:`aruco.MarkerFrontEnd`);
         False: use the precomputed ``run.observations``.
     progress : bool
         Draw a text progress bar on stderr.
     filter_kwargs : dict, optional
         Overrides/additions for :class:`EKFSLAM` (e.g. ``{"gate_probability": 0.999}``, ``{"k": 0.05}``).
-    front_end : vision.MarkerFrontEnd, optional
+    front_end : aruco.MarkerFrontEnd, optional
         A configured front end (default ``MarkerFrontEnd.from_run(run)``).
     record_covariances : bool
         Keep a copy of the whole state covariance after every frame in ``frame_covs`` (for replaying the
@@ -102,7 +102,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     start = np.array(run.truth_poses[0], dtype=float)
     slam = EKFSLAM(pose=start, wheelbase=run.wheelbase, **kwargs)
     if use_frames:
-        from ekfslam_edu.vision import MarkerFrontEnd
+        from ekfslam_edu.aruco import MarkerFrontEnd
         fe = front_end or MarkerFrontEnd.from_run(run)
         get_obs = lambda k: fe.process(run.frame(k))  # noqa: E731
     else:
@@ -161,14 +161,14 @@ def summarize(result: SlamResult, run) -> dict:
     lms = slam.landmarks
     mapped = [i for i in lms if i in run.markers]
     lm_err = np.array([lms[i] - run.markers[i] for i in mapped]).reshape(-1, 2)
-    lm_nees = np.array([metrics.nees(e, slam.landmark_cov(i)) for i, e in zip(mapped, lm_err)], dtype=float)
+    lm_nees = np.array([metrics.nees(e, slam.landmark_cov(i)) for i, e in zip(mapped, lm_err, strict=True)], dtype=float)
     nis = np.array([u.nis for _, u in result.updates if u.nis is not None and u.accepted], dtype=float)
     lo, hi = metrics.chi2_bounds(2, 1, 0.95)
     truth = result.truth
     pose_err = metrics.pose_error(result.poses, truth)
     eig = np.linalg.eigvalsh(result.pose_covs)
     usable = eig[:, 0] > 1e-9 * eig[:, -1]          # skip the exactly known start and its rank-deficient first steps
-    pose_nees = np.array([metrics.nees(e, c) for e, c in zip(pose_err[usable], result.pose_covs[usable])])
+    pose_nees = np.array([metrics.nees(e, c) for e, c in zip(pose_err[usable], result.pose_covs[usable], strict=True)])
     plo, phi_ = metrics.chi2_bounds(3, 1, 0.95)
     return {
         "source": result.source,

@@ -145,7 +145,7 @@ def plot_map(ax, landmarks: dict, covs: dict | None = None, n_sigma: float = 3, 
         return None, ellipses
     xy = np.array([_check_mean2(landmarks[i], f"landmarks[{i}]") for i in ids])
     points = ax.scatter(xy[:, 0], xy[:, 1], marker=marker, color=color, label=label, zorder=4, **kw)
-    for i, p in zip(ids, xy):
+    for i, p in zip(ids, xy, strict=True):
         if covs is not None and i in covs:
             ellipses[i] = covariance_ellipse(ax, p, covs[i], n_sigma, edgecolor=color, linewidth=1.0)
         if labels:
@@ -165,7 +165,7 @@ def plot_true_markers(ax, markers: dict, *, labels: bool = False, **kw):
     kw.setdefault("label", "true markers")
     points = ax.scatter(xy[:, 0], xy[:, 1], **kw)
     if labels:
-        for k, p in zip(markers, xy):
+        for k, p in zip(markers, xy, strict=True):
             ax.annotate(str(k), p, textcoords="offset points", xytext=(4, -9), fontsize=7, color="0.4")
     return points
 

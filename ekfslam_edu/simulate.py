@@ -20,18 +20,19 @@ same OpenCV/libjpeg build).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm.auto import tqdm
 
-from ekfslam_edu.vision import Camera, marker_corners_world, markers_in_view, mount_transform
+from ekfslam_edu import aruco, atomic, noise_fit
+from ekfslam_edu._cli import Parser, int_range, positive_float, run_command
+from ekfslam_edu.camera import Camera, markers_in_view, mount_transform
 
 
 # ------------------------------------------------------------------ configuration
@@ -84,13 +85,15 @@ class SimConfig:
     supersample: int = 2
     # filter noise the bundled run recommends for its odometry (see data/README.md)
     odometry_k: float = 0.04
+    # the robot's top wheel speed, stated in robot.json: the loader rejects encoder increments beyond it
+    max_wheel_speed: float = 1.0       # m/s (the path drives at most v_max = 0.28 m/s plus the turn)
 
     @property
     def metres_per_tick(self) -> float:
         return 2.0 * math.pi * self.wheel_radius / self.ticks_per_rev
 
 
-#: Bins of the noise fit for robot.json (range [m], |bearing| [rad]): see vision.fit_noise_model.
+#: Bins of the noise fit for robot.json (range [m], |bearing| [rad]): see noise_fit.fit_noise_model.
 NOISE_FIT_BINS = (np.arange(0.0, 3.01, 0.25), np.arange(0.0, 1.01, 0.1))
 
 
@@ -141,11 +144,9 @@ def trajectory(cfg: SimConfig):
         v = np.interp(s[i - 1] % length, arc, vpath, period=length)
         s[i] = s[i - 1] + ramp * v * dt
     u = s % length
-    lap_turn = heading[-1] - heading[0] + (heading[1] - heading[0])  # ≈ 2π
     x = np.interp(u, arc, pts[:, 0], period=length)
     y = np.interp(u, arc, pts[:, 1], period=length)
     th = np.interp(u, arc, heading) + np.floor(s / length) * (2 * np.pi)
-    del lap_turn
     poses = np.column_stack([x, y, th])
     v = np.gradient(s, t)
     omega = np.gradient(th, t)
@@ -433,33 +434,54 @@ class Renderer:
 
 
 # ------------------------------------------------------------------ writing a run
-def _progress(i, n, t0, label, enabled):
-    if not enabled:
-        return
-    if i == n or i % max(1, n // 50) == 0:
-        frac = i / max(n, 1)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{label} [{bar:<30}] {i}/{n} {time.perf_counter() - t0:5.1f} s")
-        if i == n:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+def _check_config(cfg: SimConfig) -> None:
+    """The options a command line can set, checked before any work (ValueError naming the option)."""
+    if not (isinstance(cfg.duration, (int, float)) and math.isfinite(cfg.duration) and cfg.duration > cfg.ramp):
+        raise ValueError(f"--duration: must be finite and > {cfg.ramp:g} s (the start ramp), "
+                         f"got {cfg.duration}")
+    if isinstance(cfg.jpeg_quality, bool) or not isinstance(cfg.jpeg_quality, (int, np.integer)) \
+            or not 1 <= cfg.jpeg_quality <= 100:
+        raise ValueError(f"--jpeg-quality: must be an integer in 1..100, got {cfg.jpeg_quality}")
+
+
+def _noise_fit(frame_poses, markers, obs_by_frame, camera: Camera, marker_length: float) -> dict:
+    """robot.json's measurement noise: eq. 10 with floors fitted to the front end's errors against truth."""
+    err = noise_fit.errors_against_truth(frame_poses, markers, obs_by_frame)
+    if len(err) < 10:
+        return {"k_r": 0.02, "k_phi": 0.02, "sigma_r_min": 0.01, "sigma_phi_min": 0.01}
+    # eq. 10 covering the RMS error (bias included) of every 0.25 m range bin and 0.1 rad bearing bin, with
+    # floors from the corners' pixel noise (see data/README.md)
+    fit = noise_fit.fit_noise_model(err.r_true, err.phi_true, err.range_error, err.bearing_error,
+                                    floors=noise_fit.pixel_noise_floors(camera, marker_length),
+                                    bins=NOISE_FIT_BINS, min_count=min(20, max(1, len(err) // 20)))
+    return {key: float(f"{val:.4g}") for key, val in fit.items()}
 
 
 def simulate_run(out, seed: int = 0, cfg: SimConfig | None = None, observations: bool = True,
-                 progress: bool = False) -> Path:
-    """Simulate and write a run into directory ``out``; returns its path.
+                 progress: bool = False, force: bool = False) -> Path:
+    """Simulate a run and write it into directory ``out``; returns its path.
 
     Files: encoders.csv, ground_truth.csv, frames.csv, frames/NNNNNN.jpg, camera.json, markers.csv,
-    robot.json, observations.csv (the front end's output; written when ``observations``), sim.json.
-    """
-    from ekfslam_edu import vision  # the front end, for observations.csv and the noise fit
+    robot.json, observations.csv, sim.json. With ``observations`` the front end runs on every frame as it
+    is written (decoded from the JPEG bytes, exactly what :func:`ekfslam_edu.datasets.load_run` will read)
+    and the measurement noise in robot.json is fitted to its errors; without, observations.csv holds only
+    its header and robot.json a generic noise, so the run still loads (``run`` then needs the frames).
 
+    The run is written into a temporary sibling folder and renamed to ``out`` only when complete: an error
+    or Ctrl-C leaves any previous ``out`` as it was. An existing non-empty ``out`` is refused unless
+    ``force``, and is then replaced whole.
+    """
     cfg = cfg or SimConfig()
-    rng = np.random.default_rng(seed)
+    _check_config(cfg)
     out = Path(out)
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    for old in (out / "frames").glob("*.jpg"):
-        old.unlink()
+    with atomic.replace_directory(out, force=force) as tmp:
+        _write_run(tmp, seed, cfg, observations, progress)
+    return out
+
+
+def _write_run(out: Path, seed: int, cfg: SimConfig, observations: bool, progress: bool) -> None:
+    rng = np.random.default_rng(seed)
+    (out / "frames").mkdir()
     camera = make_camera(cfg)
     markers, yaws = place_markers(cfg, camera, rng)
     t, poses, v, omega, _ = trajectory(cfg)
@@ -467,99 +489,79 @@ def simulate_run(out, seed: int = 0, cfg: SimConfig | None = None, observations:
     floor = make_floor(cfg, markers, yaws, rng)
     renderer = Renderer(cfg, camera, floor)
 
-    fmt = lambda a: np.format_float_positional(a, precision=6, unique=True, trim="-")  # noqa: E731
-    with open(out / "encoders.csv", "w") as f:
-        f.write("t,ticks_l,ticks_r\n")
-        for ti, a, b in zip(t, ticks_l, ticks_r):
-            f.write(f"{ti:.3f},{a},{b}\n")
-    with open(out / "ground_truth.csv", "w") as f:
-        f.write("t,x,y,theta\n")
-        th = (poses[:, 2] + np.pi) % (2 * np.pi) - np.pi
-        for ti, (x, y), a in zip(t, poses[:, :2], th):
-            f.write(f"{ti:.3f},{x:.6f},{y:.6f},{a:.6f}\n")
-    with open(out / "markers.csv", "w") as f:
-        f.write("id,x,y,yaw\n")
-        for mid in sorted(markers):
-            f.write(f"{mid},{markers[mid][0]:.6f},{markers[mid][1]:.6f},{yaws[mid]:.6f}\n")
+    th = (poses[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    (out / "encoders.csv").write_text("t,ticks_l,ticks_r\n" + "".join(
+        f"{ti:.3f},{a},{b}\n" for ti, a, b in zip(t, ticks_l, ticks_r, strict=True)))
+    (out / "ground_truth.csv").write_text("t,x,y,theta\n" + "".join(
+        f"{ti:.3f},{x:.6f},{y:.6f},{a:.6f}\n" for ti, (x, y), a in zip(t, poses[:, :2], th, strict=True)))
+    (out / "markers.csv").write_text("id,x,y,yaw\n" + "".join(
+        f"{mid},{markers[mid][0]:.6f},{markers[mid][1]:.6f},{yaws[mid]:.6f}\n" for mid in sorted(markers)))
     cam = camera.to_dict()
     cam.update({"dictionary": cfg.dictionary, "marker_length": cfg.marker_length})
     (out / "camera.json").write_text(json.dumps(cam, indent=2) + "\n")
 
+    fe = aruco.MarkerFrontEnd(camera, cfg.marker_length, cfg.dictionary) if observations else None
     frame_idx = np.arange(0, t.size, cfg.camera_every)
-    t0 = time.perf_counter()
-    rows = []
-    for k, i in enumerate(frame_idx):
+    frame_rows, obs_rows, obs_by_frame = [], [], {}
+    for k, i in enumerate(tqdm(frame_idx, desc="render" + (" + detect" if fe else ""), disable=not progress,
+                               unit="frame")):
         gain = 1.0 + 0.03 * rng.standard_normal()
         img = renderer.render(poses[i], v[i], omega[i], rng=rng, gain=gain)
         name = f"frames/{k:06d}.jpg"
-        if not cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, int(cfg.jpeg_quality)]):
-            raise OSError(f"could not write {out / name}")
-        rows.append((k, t[i], name))
-        _progress(k + 1, frame_idx.size, t0, "render", progress)
-    with open(out / "frames.csv", "w") as f:
-        f.write("index,t,file\n")
-        for k, ti, name in rows:
-            f.write(f"{k},{ti:.3f},{name}\n")
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(cfg.jpeg_quality)])
+        if not ok:
+            raise OSError(f"could not encode {out / name}")
+        (out / name).write_bytes(buf.tobytes())
+        frame_rows.append(f"{k},{t[i]:.3f},{name}\n")
+        if fe is not None:
+            obs = fe.process(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE))
+            obs_by_frame[k] = obs
+            obs_rows += [f"{k},{t[i]:.3f},{o.marker_id},{o.r:.6f},{o.phi:.6f}\n" for o in obs]
+    (out / "frames.csv").write_text("index,t,file\n" + "".join(frame_rows))
+    (out / "observations.csv").write_text("frame_index,t,id,r,phi\n" + "".join(obs_rows))
 
     noise = {"k": cfg.odometry_k}
+    if fe is not None:
+        # the truth as written (the files' rounding), so the fit is the one a reader of the run would get
+        written = lambda a, digits: np.array([float(f"{x:.{digits}f}") for x in np.ravel(a)]).reshape(np.shape(a))  # noqa: E731
+        frame_poses = np.column_stack([written(poses[frame_idx, :2], 6), written(th[frame_idx], 6)])
+        true_map = {mid: written(markers[mid], 6) for mid in markers}
+        noise.update(_noise_fit(frame_poses, true_map, obs_by_frame, camera, cfg.marker_length))
+    else:
+        noise.update({"k_r": 0.02, "k_phi": 0.02, "sigma_r_min": 0.01, "sigma_phi_min": 0.01})
     robot = {"wheelbase": cfg.wheelbase, "metres_per_tick_l": cfg.metres_per_tick,
              "metres_per_tick_r": cfg.metres_per_tick, "ticks_per_rev": cfg.ticks_per_rev,
              "wheel_radius_nominal": cfg.wheel_radius, "encoder_rate_hz": cfg.encoder_rate,
-             "camera_rate_hz": cfg.encoder_rate / cfg.camera_every}
-    if observations:
-        from ekfslam_edu.datasets import load_run
-        (out / "robot.json").write_text(json.dumps({**robot, "noise": {"k": cfg.odometry_k, "k_r": 0.01,
-                                        "k_phi": 0.01, "sigma_r_min": 0.01, "sigma_phi_min": 0.01}}) + "\n")
-        (out / "observations.csv").write_text("frame_index,t,id,r,phi\n")
-        run = load_run(out)
-        fe = vision.MarkerFrontEnd.from_run(run)
-        obs_rows = []
-        t0 = time.perf_counter()
-        for k in range(run.n_frames):
-            for o in fe.process(run.frame(k)):
-                obs_rows.append((k, run.frame_t[k], o.marker_id, o.r, o.phi))
-            _progress(k + 1, run.n_frames, t0, "detect", progress)
-        with open(out / "observations.csv", "w") as f:
-            f.write("frame_index,t,id,r,phi\n")
-            for k, ti, mid, r, phi in obs_rows:
-                f.write(f"{k},{ti:.3f},{mid},{r:.6f},{phi:.6f}\n")
-        run = load_run(out)
-        err = vision.observation_errors(run, observations={k: run.observations.for_frame(k)
-                                                           for k in range(run.n_frames)})
-        if len(err) >= 10:
-            # eq. 10 covering the RMS error (bias included) of every 0.25 m range bin and 0.1 rad bearing
-            # bin, with floors from the corners' pixel noise (see data/README.md)
-            fit = vision.fit_noise_model(err.r_true, err.phi_true, err.range_error, err.bearing_error,
-                                         floors=vision.pixel_noise_floors(run.camera, run.marker_length),
-                                         bins=NOISE_FIT_BINS, min_count=min(20, max(1, len(err) // 20)))
-            noise.update({key: float(f"{val:.4g}") for key, val in fit.items()})
-        else:
-            noise.update({"k_r": 0.02, "k_phi": 0.02, "sigma_r_min": 0.01, "sigma_phi_min": 0.01})
-    else:
-        noise.update({"k_r": 0.02, "k_phi": 0.02, "sigma_r_min": 0.01, "sigma_phi_min": 0.01})
-    robot["noise"] = noise
+             "camera_rate_hz": cfg.encoder_rate / cfg.camera_every,
+             "max_wheel_speed": cfg.max_wheel_speed, "noise": noise}
     (out / "robot.json").write_text(json.dumps(robot, indent=2) + "\n")
     sim = {"seed": int(seed), "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
            "opencv": cv2.__version__, "numpy": np.__version__}
     (out / "sim.json").write_text(json.dumps(sim, indent=2) + "\n")
-    return out
 
 
 def cli(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ekfslam_edu simulate",
+    """``python -m ekfslam_edu simulate``: every failure is one ``error: ...`` line and exit status 2."""
+    return run_command(_main, argv)
+
+
+def _main(argv) -> int:
+    p = Parser(prog="python -m ekfslam_edu simulate",
                                 description="Simulate a run (the bundled data/room is --seed 0 with the defaults).")
     p.add_argument("--seed", type=int, default=0, help="seed of np.random.default_rng (default 0)")
-    p.add_argument("--out", required=True, help="output directory (created; its frames/*.jpg are replaced)")
-    p.add_argument("--duration", type=float, default=SimConfig.duration, help="seconds of driving (default 150)")
-    p.add_argument("--jpeg-quality", type=int, default=SimConfig.jpeg_quality)
+    p.add_argument("--out", required=True,
+                   help="output directory (written whole, atomically; an existing non-empty one needs --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing non-empty --out as a whole")
+    p.add_argument("--duration", type=positive_float, default=SimConfig.duration,
+                   help="seconds of driving, > 2 (default 150)")
+    p.add_argument("--jpeg-quality", type=int_range(1, 100), default=SimConfig.jpeg_quality, help="1..100 (default 60)")
     p.add_argument("--no-observations", action="store_true",
-                   help="skip running the vision front end (observations.csv, fitted noise)")
+                   help="skip running the vision front end (observations.csv holds only its header; generic noise)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    if a.duration <= 2 * SimConfig.ramp / 2:
-        p.error("--duration must exceed 2 s")
     cfg = SimConfig(duration=a.duration, jpeg_quality=a.jpeg_quality)
     t0 = time.perf_counter()
-    out = simulate_run(a.out, a.seed, cfg, observations=not a.no_observations, progress=not a.no_progress)
+    out = simulate_run(a.out, a.seed, cfg, observations=not a.no_observations, progress=not a.no_progress,
+                       force=a.force)
     print(f"wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -7,7 +7,7 @@ import pytest
 
 from ekfslam_edu import datasets
 from ekfslam_edu.datasets import DEFAULT_RUN, load_run
-from ekfslam_edu.vision import Camera, Observation
+from ekfslam_edu.camera import Camera, Observation
 
 
 @pytest.fixture(scope="module")

@@ -84,7 +84,7 @@ def test_cli_reports_a_broken_run(tmp_path, capsys):
 @pytest.mark.slow
 def test_from_frames_on_the_first_laps_part(run):
     """Images → ArUco → filter on the first 30 s: the same observations as the precomputed ones."""
-    from ekfslam_edu.vision import MarkerFrontEnd
+    from ekfslam_edu.aruco import MarkerFrontEnd
     fe = MarkerFrontEnd.from_run(run)
     for k in range(0, 300, 15):
         got = fe.process(run.frame(k))

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import motion
-from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed, unpack
 from ekfslam_edu.geometry import wrap_angle
 
 
@@ -38,6 +38,7 @@ def reference_displacements(ticks_l, ticks_r, k_l, k_r):
     return motion.wheel_displacements(np.diff(ticks_l), np.diff(ticks_r), k_l, k_r)
 
 
+@exercise("ticks_to_displacements")
 def check_ticks_to_displacements(func) -> None:
     """Check ``func(ticks_l, ticks_r, k_l, k_r) -> (ds_l, ds_r)``, arrays of length N−1."""
     cases = tick_cases()
@@ -48,7 +49,7 @@ def check_ticks_to_displacements(func) -> None:
                      "ds_l, ds_r", "ticks_to_displacements")
         exp_l, exp_r = (np.atleast_1d(v) for v in reference_displacements(ticks_l, ticks_r, k_l, k_r))
         got = [np.atleast_1d(np.asarray(v, dtype=float)) if np.ndim(v) <= 1 else np.asarray(v) for v in out]
-        for g, name in zip(got, ("ds_l", "ds_r")):
+        for g, name in zip(got, ("ds_l", "ds_r"), strict=True):
             if g.shape == (n,):
                 raise ExerciseFailed(
                     f"{name} for {inputs}: has {n} entries, expected {n - 1}. N cumulative counts give N−1 "
@@ -79,6 +80,7 @@ def dead_reckon_cases():
     ]
 
 
+@exercise("dead_reckon")
 def check_dead_reckon(func) -> None:
     """Check ``func(start_pose, ds_l, ds_r, b) -> poses`` of shape ``(N+1, 3)`` (eq. 1 integrated)."""
     cases = dead_reckon_cases()
@@ -106,3 +108,25 @@ def check_dead_reckon(func) -> None:
         ], atol=1e-9)
     passed(f"dead_reckon integrates eq. 1 like motion.dead_reckoning on {len(cases)} seeded logs "
            "(one crosses ±π)")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "ticks_to_displacements": [
+        "encoders.csv holds cumulative counts: what a wheel moved between two samples is the difference of "
+         "two consecutive counts.",
+        "N cumulative counts give N−1 increments Δe = e[i+1] − e[i]; np.diff returns exactly those.",
+        "Each wheel has its own metres-per-tick factor: the left increments use k_l, the right ones k_r.",
+        "Δs_l = k_l · np.diff(ticks_l) and Δs_r = k_r · np.diff(ticks_r); return them as a pair, left first.",
+    ],
+    "dead_reckon": [
+        "Start from the start pose and apply eq. 1 once per pair (ds_l[i], ds_r[i]), each step from the pose "
+         "the previous one produced.",
+        "motion.odometry_step(pose, ds_l, ds_r, b) returns (new_pose, G_xi, G_u); only new_pose is needed "
+         "here.",
+        "The result has N+1 rows: the start pose first, then one pose after each of the N steps.",
+        "poses = [start]; for each (dl, dr): poses.append(motion.odometry_step(poses[-1], dl, dr, b)[0]); "
+         "return np.array(poses).",
+    ],
+}
+hint = hint_ladder(HINTS)

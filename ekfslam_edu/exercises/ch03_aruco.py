@@ -5,7 +5,7 @@ Two exercises:
 - ``marker_range_bearing(T_rc, rvec, tvec) -> (r, phi)``: OpenCV's PnP pose of a marker (``rvec``,
   ``tvec`` as ``cv2.solvePnP`` returns them, shape (3, 1)) → ``T_cm`` → ``T_rm = T_rc T_cm`` → eq. 9.
   Compared with :func:`ekfslam_edu.geometry.se3_from_rvec_tvec`, :func:`ekfslam_edu.geometry.se3_compose`
-  and :func:`ekfslam_edu.measurement.range_bearing` (what :class:`ekfslam_edu.vision.MarkerFrontEnd` does).
+  and :func:`ekfslam_edu.measurement.range_bearing` (what :class:`ekfslam_edu.aruco.MarkerFrontEnd` does).
 - ``measurement_noise(r, phi, k_r, k_phi, sigma_r_min, sigma_phi_min) -> Q``: eq. 10 with floors,
   compared with :func:`ekfslam_edu.measurement.measurement_noise`.
 """
@@ -18,9 +18,9 @@ import cv2
 import numpy as np
 
 from ekfslam_edu import measurement
-from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed, unpack
 from ekfslam_edu.geometry import rot_z, se3, se3_compose, se3_from_rvec_tvec, se3_inverse
-from ekfslam_edu.vision import mount_transform
+from ekfslam_edu.camera import mount_transform
 
 
 def reference_range_bearing(T_rc, rvec, tvec):
@@ -74,6 +74,7 @@ def _hints(T_rc, rvec, tvec, expected):
     ]
 
 
+@exercise("marker_range_bearing")
 def check_marker_range_bearing(func) -> None:
     """Check ``func(T_rc, rvec, tvec) -> (r, phi)`` on seeded PnP results (eq. 9)."""
     cases = pnp_cases()
@@ -105,6 +106,7 @@ def noise_cases():
     ]
 
 
+@exercise("measurement_noise")
 def check_measurement_noise(func) -> None:
     """Check ``func(r, phi, k_r, k_phi, sigma_r_min, sigma_phi_min) -> Q`` (2×2) against eq. 10 with floors."""
     cases = noise_cases()
@@ -128,3 +130,25 @@ def check_measurement_noise(func) -> None:
             (np.diag([sp ** 2, sr ** 2]), "Q is ordered like z = (r, φ): range first"),
         ], atol=1e-15)
     passed(f"measurement_noise matches eq. 10 with floors on {len(cases)} cases (φ = 0, φ < 0, floors off)")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "marker_range_bearing": [
+        "PnP gives the marker's pose in the camera frame, T_cm; the range and bearing are measured in the "
+         "robot frame, on the floor.",
+        "geometry.se3_from_rvec_tvec(rvec, tvec) builds T_cm; the marker in the robot frame is T_rm = T_rc "
+         "T_cm (robot ← camera ← marker).",
+        "Use only T_rm's translation (x, y) = (T_rm[0, 3], T_rm[1, 3]): the floor distance √(x² + y²), not "
+         "the slant range ‖tvec‖ through the air.",
+        "r = np.hypot(x, y) and φ = np.arctan2(y, x) (y first), in radians, returned as (r, φ).",
+    ],
+    "measurement_noise": [
+        "Q is a 2×2 diagonal matrix of variances ordered like z = (r, φ).",
+        "Eq. 10: σ_r = k_r r and σ_φ = k_φ |φ|; the floors are lower bounds on these standard deviations.",
+        "σ_r = max(k_r r, σ_r,min) and σ_φ = max(k_φ |φ|, σ_φ,min): abs(phi), a marker on the right is as "
+         "uncertain as one on the left.",
+        "Q = np.diag([σ_r², σ_φ²]) — square the standard deviations after taking the max.",
+    ],
+}
+hint = hint_ladder(HINTS)

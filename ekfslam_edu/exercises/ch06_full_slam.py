@@ -19,7 +19,8 @@ import numpy as np
 from ekfslam_edu import metrics, motion, pipeline
 from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
 from ekfslam_edu.slam import EKFSLAM
-from ekfslam_edu.vision import Observation, true_observation
+from ekfslam_edu.accuracy import true_observation
+from ekfslam_edu.camera import Observation
 
 NOISE = {"k": 0.04, "k_r": 0.02, "k_phi": 0.01, "sigma_r_min": 0.01, "sigma_phi_min": 0.005}
 WHEELBASE = 0.3
