@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import motion
-from ekfslam_edu.exercises import ExerciseFailed, call, compare, expect_close, passed, unpack
+from ekfslam_edu.exercises import call, compare, exercise, hint_ladder, passed, unpack
 from ekfslam_edu.geometry import wrap_angle
 
 
@@ -47,6 +47,19 @@ def _pose_hints(pose, ds_l, ds_r, b, expected):
     ]
 
 
+@exercise("odometry_step")
+def _G_u_half_missing(pose, ds_l, ds_r, b, G_u):
+    """G_u′ (eq. 4) written with Δs/b where the derivative of θ + Δθ/2 gives Δs/(2b), in G_u's column order."""
+    a = pose[2] + 0.5 * (ds_r - ds_l) / b
+    h = 0.5 * (ds_l + ds_r) / (2 * b)
+    wrong = np.array(G_u, dtype=float)
+    for j in range(2):
+        sign = np.sign(G_u[2, j] * b)               # +1 for the right wheel's column, −1 for the left one
+        wrong[0, j] -= sign * h * np.sin(a)
+        wrong[1, j] += sign * h * np.cos(a)
+    return wrong
+
+
 def check_odometry_step(func) -> None:
     """Check ``func(pose, ds_l, ds_r, b) -> (new_pose, G_xi, G_u)`` against eq. 1, 3 and 4."""
     for pose, ds_l, ds_r, b in odometry_cases():
@@ -55,15 +68,24 @@ def check_odometry_step(func) -> None:
                      "new_pose, G_xi, G_u", "odometry_step")
         exp_pose, exp_Gxi, exp_Gu = motion.odometry_step(pose, ds_l, ds_r, b)
         compare(out[0], exp_pose, "new_pose (eq. 1)", inputs, _pose_hints(pose, ds_l, ds_r, b, exp_pose))
+        ds = 0.5 * (ds_l + ds_r)
+        Gxi_at_theta = exp_Gxi.copy()                  # the θ column evaluated at θ instead of θ + Δθ/2
+        Gxi_at_theta[:2, 2] = [-ds * np.sin(pose[2]), ds * np.cos(pose[2])]
         compare(out[1], exp_Gxi, "G_xi = ∂ξ'/∂ξ (eq. 3)", inputs,
-                [(exp_Gxi.T, "G_ξ is transposed: row i is the derivative of output i")])
+                [(exp_Gxi.T, "G_ξ is transposed: row i is the derivative of output i"),
+                 (Gxi_at_theta, "G_ξ's θ column uses θ; eq. 1 moves along θ + Δθ/2, so its derivative is "
+                                "(−Δs sin(θ + Δθ/2), Δs cos(θ + Δθ/2), 1)")])
         compare(out[2], exp_Gu, "G_u = ∂ξ'/∂u (eq. 4)", inputs,
                 [(exp_Gu[:, ::-1], "the columns are swapped: u = [Δs_r, Δs_l], right wheel first (eq. 4)"),
                  (exp_Gu.T, "G_u is transposed: it is 3×2, rows (x, y, θ), columns (Δs_r, Δs_l)"),
-                 (-exp_Gu, "G_u has the wrong sign")])
+                 (-exp_Gu, "G_u has the wrong sign"),
+                 (_G_u_half_missing(pose, ds_l, ds_r, b, exp_Gu),
+                  "the lever arm is Δs/(2b), not Δs/b: eq. 1 moves along θ + Δθ/2, and "
+                  "∂(θ + Δθ/2)/∂Δs_r = 1/(2b)")])
     passed(f"odometry_step matches eq. 1, 3, 4 on {len(odometry_cases())} seeded cases (including a heading across ±π)")
 
 
+@exercise("wheel_displacements")
 def check_wheel_displacements(func) -> None:
     """Check ``func(delta_ticks_l, delta_ticks_r, k_l, k_r) -> (ds_l, ds_r)``: ``Δs = k · Δe``."""
     rng = np.random.default_rng(7)
@@ -78,3 +100,24 @@ def check_wheel_displacements(func) -> None:
                 [(exp[::-1], "left and right are swapped"),
                  (np.array([k_r * e_l, k_l * e_r]), "each wheel needs its own factor: Δs_l = k_l Δe_l, Δs_r = k_r Δe_r")])
     passed("wheel_displacements: Δs_l/r = k_l/r · Δe_l/r on 5 seeded cases")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "odometry_step": [
+        "Start with eq. 1: Δs = (Δs_r + Δs_l)/2 and Δθ = (Δs_r − Δs_l)/b; the robot moves Δs along θ + Δθ/2, "
+         "and the new heading θ + Δθ is wrapped to (−π, π].",
+        "G_ξ (eq. 3) is ∂(x', y', θ')/∂(x, y, θ): the identity plus a θ column (−Δs sin a, Δs cos a, 1) with "
+         "a = θ + Δθ/2 — the midpoint heading, not θ.",
+        "G_u (eq. 4) is 3×2 with columns ordered like u = [Δs_l, Δs_r] (the article prints the right wheel "
+         "first). Use the chain rule: ∂Δs/∂Δs_r = 1/2 and ∂Δθ/∂Δs_r = 1/b, so ∂a/∂Δs_r = 1/(2b).",
+        "With c = cos a, s = sin a, h = Δs/(2b): the Δs_l column is (c/2 + h s, s/2 − h c, −1/b) and the Δs_r"
+         " column is (c/2 − h s, s/2 + h c, 1/b).",
+    ],
+    "wheel_displacements": [
+        "A wheel's displacement is its tick increment times its own metres-per-tick factor.",
+        "The two wheels' factors differ slightly (calibration): do not use one for both.",
+        "Return the pair left first: (metres_per_tick_l · Δe_l, metres_per_tick_r · Δe_r).",
+    ],
+}
+hint = hint_ladder(HINTS)

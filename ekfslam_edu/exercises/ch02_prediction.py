@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import motion, textbook
-from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed
 
 
 def random_state_cov(n_landmarks: int, rng) -> np.ndarray:
@@ -32,7 +32,7 @@ def full_matrix_prediction(cov, G_xi, G_u, sigma_u) -> np.ndarray:
 def prediction_cases():
     rng = np.random.default_rng(202)
     cases = []
-    for n_landmarks, (ds_l, ds_r) in zip((0, 1, 3, 6), ((0.1, 0.12), (0.05, -0.02), (0.2, 0.18), (0.0, 0.07))):
+    for n_landmarks, (ds_l, ds_r) in zip((0, 1, 3, 6), ((0.1, 0.12), (0.05, -0.02), (0.2, 0.18), (0.0, 0.07)), strict=True):
         cov = random_state_cov(n_landmarks, rng)
         pose = np.array([*rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi)])
         _, G_xi, G_u = motion.odometry_step(pose, ds_l, ds_r, 0.3)
@@ -41,6 +41,7 @@ def prediction_cases():
     return cases
 
 
+@exercise("predict_covariance")
 def check_predict_covariance(func) -> None:
     """Check ``func(cov, G_xi, G_u, sigma_u) -> new_cov`` against the full-matrix eq. 8."""
     cases = prediction_cases()
@@ -75,3 +76,17 @@ def check_predict_covariance(func) -> None:
         compare(got, expected, "the predicted covariance (eq. 8)", inputs, hints, atol=1e-12)
     passed(f"predict_covariance equals the full-matrix G_t Σ G_tᵀ + F_xᵀ R F_x on {len(cases)} seeded states "
            f"(up to {max(c[0].shape[0] for c in cases)}×{max(c[0].shape[0] for c in cases)})")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "predict_covariance": [
+        "The landmarks do not move: only the robot's three rows and columns of Σ change, Σ_mm stays as it is.",
+        "The robot block becomes G_ξ Σ_ξξ G_ξᵀ + G_u Σ_u G_uᵀ (eq. 6 restricted to the robot, R = G_u Σ_u "
+         "G_uᵀ).",
+        "The robot–map cross-covariance Σ_ξm (rows :3, columns 3:) becomes G_ξ Σ_ξm; Σ_mξ is its transpose.",
+        "out = cov.copy(); out[:3, :3] = G_ξ Σ[:3, :3] G_ξᵀ + G_u Σ_u G_uᵀ; out[:3, 3:] = G_ξ Σ[:3, 3:]; "
+         "out[3:, :3] = out[:3, 3:].T.",
+    ],
+}
+hint = hint_ladder(HINTS)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import measurement, textbook
-from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed, unpack
 from ekfslam_edu.exercises.ch02_prediction import random_state_cov
 from ekfslam_edu.geometry import wrap_angle
 
@@ -34,6 +34,7 @@ def observe_cases():
     return cases
 
 
+@exercise("observe")
 def check_observe(func) -> None:
     """Check ``func(pose, landmark) -> (z_hat, H_nu)`` against eq. 12, 13, 16."""
     cases = observe_cases()
@@ -47,14 +48,24 @@ def check_observe(func) -> None:
             (raw, "the bearing is right only modulo 2π — wrap atan2(δ_y, δ_x) − θ to (-π, π] with wrap_angle"),
             (np.array([exp_z[0], np.arctan2(dy, dx)]), "the bearing is measured from the robot's heading: subtract θ"),
             (np.array([exp_z[0] ** 2, exp_z[1]]), "the range is √q, not q = δᵀδ"),
+            (np.array([exp_z[0], wrap_angle(np.arctan2(dx, dy) - pose[2])]),
+             "the atan2 arguments are swapped: φ̂ = atan2(δ_y, δ_x) − θ, y first"),
             (exp_z[::-1], "z is ordered (r, φ): range first"),
         ])
         H_wrong_theta = exp_H.copy()
         H_wrong_theta[1, 2] = 1.0
+        q = dx * dx + dy * dy
+        H_bearing_sqrt = exp_H.copy()                  # bearing row over √q instead of q
+        H_bearing_sqrt[1] *= np.sqrt(q)
+        H_bearing_both = exp_H.copy()                  # bearing row over q√q
+        H_bearing_both[1] /= np.sqrt(q)
         compare(H_nu, exp_H, "H_nu = ∂h/∂[x, y, θ, m_x, m_y] (eq. 13)", inputs, [
             (exp_H.T, "H_ν is transposed: it is 2×5, one row per measurement component"),
             (H_wrong_theta, "∂φ/∂θ = −1: turning the robot left moves the marker to the right in its view"),
             (-exp_H, "H_ν has the wrong sign: ∂r/∂m = δ/√q points from the robot to the landmark"),
+            (H_bearing_sqrt, "the bearing row is divided by √q; it is (δ_y, −δ_x, −q, −δ_y, δ_x)/q — only the "
+                             "range row has √q"),
+            (H_bearing_both, "the bearing row is divided by q√q; it is (δ_y, −δ_x, −q, −δ_y, δ_x)/q"),
         ])
     passed(f"observe matches h and H_ν (eq. 12, 13, 16) on {len(cases)} seeded cases (two bearings wrap)")
 
@@ -62,16 +73,15 @@ def check_observe(func) -> None:
 # ------------------------------------------------------------------ the update
 def _reference(mean, cov, index, z, Q):
     """The literal filter of Table 10.1 on the given state."""
-    f = textbook.TextbookEKFSLAM(pose=mean[:3], wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
-    f.mean = mean.copy()
-    f.cov = cov.copy()
-    f.landmark_ids = list(range((mean.size - 3) // 2))
+    f = textbook.TextbookEKFSLAM.from_state(mean, cov, range((mean.size - 3) // 2),
+                                            wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
     f.update((index - 3) // 2, float(z[0]), float(z[1]), Q=Q)
     return f.mean, f.cov
 
 
-def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0):
-    """The update of eq. 14-15 with optional mistakes: no bearing wrap, no Q in S, flipped innovation."""
+def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0, gain_right=False):
+    """The update of eq. 14-15 with optional mistakes: no bearing wrap, no Q in S, flipped innovation,
+    ``Σ (I − K H)`` instead of ``(I − K H) Σ`` (``gain_right``)."""
     z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
     n = mean.size
     H = H_nu @ textbook.projection_F_i(n, index)
@@ -82,6 +92,8 @@ def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0):
         nu[1] = wrap_angle(nu[1])
     new_mean = mean + K @ nu
     new_mean[2] = wrap_angle(new_mean[2])
+    if gain_right:
+        return new_mean, cov @ (np.eye(n) - K @ H)
     return new_mean, (np.eye(n) - K @ H) @ cov
 
 
@@ -102,6 +114,7 @@ def update_cases():
     return cases
 
 
+@exercise("update")
 def check_update(func) -> None:
     """Check ``func(mean, cov, index, z, Q) -> (mean, cov)`` (eq. 14-15) against the textbook filter."""
     cases = update_cases()
@@ -114,6 +127,7 @@ def check_update(func) -> None:
         unwrapped = update_variant(mean, cov, index, z, Q, wrap=False)
         no_Q = update_variant(mean, cov, index, z, Q, add_Q=False)
         flipped = update_variant(mean, cov, index, z, Q, sign=-1.0)
+        right = update_variant(mean, cov, index, z, Q, gain_right=True)
         compare(out[0], exp_mean, "the updated mean (eq. 15)", inputs, [
             (unwrapped[0], "the bearing innovation φ − φ̂ was not wrapped: near ±π it is off by 2π and drags "
                            "the whole state (wrap it with wrap_angle)"),
@@ -123,7 +137,30 @@ def check_update(func) -> None:
         compare(out[1], exp_cov, "the updated covariance (eq. 15)", inputs, [
             (no_Q[1], "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
             (cov, "the covariance did not change: Σ ← (I − K H) Σ"),
+            (right[1], "you computed Σ (I − K H); eq. 15 is (I − K H) Σ — K H multiplies from the left "
+                       "(matrix products do not commute, and Σ (I − K H) is not even symmetric)"),
         ], atol=1e-8)
         if not np.allclose(np.asarray(out[1]), np.asarray(out[1]).T, atol=1e-9):
             raise ExerciseFailed(f"the updated covariance for {inputs} is not symmetric")
     passed(f"ekf_update matches the textbook EKF on {len(cases)} seeded updates (one bearing innovation across ±π)")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "observe": [
+        "Let δ = m − (x, y) and q = δᵀδ. The range is √q; the bearing is δ's direction measured from the "
+         "robot's heading θ.",
+        "φ̂ = atan2(δ_y, δ_x) − θ wrapped to (−π, π] (wrap_angle); np.arctan2 takes y first.",
+        "H_ν (eq. 13) is 2×5, columns (x, y, θ, m_x, m_y). The range row is (−δ_x, −δ_y, 0, δ_x, δ_y)/√q.",
+        "The bearing row is (δ_y, −δ_x, −q, −δ_y, δ_x)/q — divided by q, not by √q.",
+    ],
+    "update": [
+        "Lift H_ν to the whole state (eq. 14): H = H_ν F_i is 2×n, non-zero only in the robot's and this "
+         "landmark's columns (textbook.projection_F_i(n, index)).",
+        "S = H Σ Hᵀ + Q and K = Σ Hᵀ S⁻¹ (eq. 15).",
+        "The innovation is ν = z − ẑ with its bearing wrapped; the new mean is μ + K ν, heading wrapped.",
+        "The new covariance is (I − K H) Σ: K H multiplies Σ from the left (Σ (I − K H) is a different, wrong"
+         " matrix).",
+    ],
+}
+hint = hint_ladder(HINTS)

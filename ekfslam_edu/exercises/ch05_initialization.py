@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import measurement, metrics, motion, textbook
-from ekfslam_edu.exercises import call, compare, passed, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed, unpack
 from ekfslam_edu.exercises.ch02_prediction import random_state_cov
 from ekfslam_edu.geometry import wrap_angle
 from ekfslam_edu.slam import EKFSLAM
@@ -34,6 +34,7 @@ def inverse_cases():
     return cases
 
 
+@exercise("inverse_observe")
 def check_inverse_observe(func) -> None:
     """Check ``func(pose, r, phi) -> (m, G_p, G_z)`` against eq. 17-19."""
     cases = inverse_cases()
@@ -54,18 +55,21 @@ def check_inverse_observe(func) -> None:
         compare(G_z, exp_Gz, "G_z = ∂g/∂(r, φ) (eq. 19)", inputs, [
             (exp_Gz[:, ::-1], "the columns are swapped: z = (r, φ), range first"),
             (exp_Gz.T, "G_z is transposed: rows are (m_x, m_y), columns (r, φ)"),
+            (np.column_stack([exp_Gz[:, 0], exp_Gz[:, 1] / r]),
+             "the φ column misses the factor r: ∂m/∂φ = r (−sin(θ+φ), cos(θ+φ)) — a bearing error moves the "
+             "landmark further the further away it is"),
         ])
     passed(f"inverse_observe matches eq. 17-19 on {len(cases)} seeded cases")
 
 
 def _reference_augment(mean, cov, r, phi, Q):
-    f = textbook.TextbookEKFSLAM(pose=mean[:3], wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
-    f.mean, f.cov = mean.copy(), cov.copy()
-    f.landmark_ids = list(range((mean.size - 3) // 2))
+    f = textbook.TextbookEKFSLAM.from_state(mean, cov, range((mean.size - 3) // 2),
+                                            wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
     f.update(10_000, r, phi, Q=Q)
     return f.mean, f.cov
 
 
+@exercise("augment")
 def check_augment(func) -> None:
     """Check ``func(mean, cov, r, phi, Q) -> (mean, cov)`` (eq. 17-20) against the textbook filter."""
     rng = np.random.default_rng(506)
@@ -91,7 +95,18 @@ def check_augment(func) -> None:
         no_pose[n:, n:] = G_z @ Q @ G_z.T
         no_meas = exp_cov.copy()
         no_meas[n:, n:] = G_p @ cov[:3, :3] @ G_p.T
+        lower_only = exp_cov.copy()                    # Σ_mx written below the diagonal only
+        lower_only[:n, n:] = 0.0
+        upper_only = exp_cov.copy()
+        upper_only[n:, :n] = 0.0
         compare(new_mean, exp_mean, "the augmented mean (eq. 17)", inputs)
+        c = np.asarray(new_cov, dtype=float) if np.shape(new_cov) == exp_cov.shape else None
+        if c is not None and np.all(np.isfinite(c)) and not np.allclose(c, c.T, atol=1e-12) \
+                and not any(np.allclose(c, w, atol=1e-12) for w in (lower_only, upper_only)):
+            k = np.unravel_index(int(np.argmax(np.abs(c - c.T))), c.shape)
+            raise ExerciseFailed(f"the augmented covariance (eq. 18-20) for {inputs}: not symmetric (entry "
+                                 f"{tuple(int(i) for i in k)} differs from its mirror by "
+                                 f"{float(abs(c[k] - c.T[k])):.3g}); Σ_xm must be Σ_mxᵀ")
         compare(new_cov, exp_cov, "the augmented covariance (eq. 18-20)", inputs, [
             (no_cross, "the new landmark has no cross-covariance Σ_mx with the old state; it must be "
                        "G_p Σ_ξ,· — the landmark was placed from an uncertain robot pose"),
@@ -99,6 +114,10 @@ def check_augment(func) -> None:
                          "so the new landmark is too — use G_p times the robot's whole rows Σ_ξ,·"),
             (no_pose, "Σ_m misses G_p Σ_ξ G_pᵀ: the robot's own uncertainty carries into the landmark"),
             (no_meas, "Σ_m misses G_z Q G_zᵀ: the measurement noise carries into the landmark"),
+            (lower_only, "Σ_mx is in the new rows but not in the new columns: set Σ_xm = Σ_mxᵀ too, "
+                         "a covariance is symmetric"),
+            (upper_only, "Σ_xm is in the new columns but not in the new rows: set Σ_mx = Σ_xmᵀ too, "
+                         "a covariance is symmetric"),
         ], atol=1e-12)
         count += 1
     passed(f"augment matches eq. 17-20 on {count} seeded states (0, 1 and 4 landmarks before)")
@@ -193,3 +212,27 @@ def mapping_experiment(runs: int = 20, seed: int = 0, **kwargs):
             pose.append(res["pose_nees"])
         out[name] = {"landmark_nees": np.array(lm), "pose_nees": np.array(pose)}
     return out
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "inverse_observe": [
+        "The landmark lies at distance r from the robot in the direction θ + φ: the bearing is relative to "
+         "the heading.",
+        "Eq. 17: m = (x + r cos(θ + φ), y + r sin(θ + φ)); G_p is its 2×3 derivative with respect to (x, y, "
+         "θ).",
+        "G_p = [[1, 0, −r sin(θ+φ)], [0, 1, r cos(θ+φ)]]; G_z is the 2×2 derivative with respect to (r, φ).",
+        "G_z = [[cos(θ+φ), −r sin(θ+φ)], [sin(θ+φ), r cos(θ+φ)]]: the φ column carries the factor r.",
+    ],
+    "augment": [
+        "The new mean is the old one with m = g(ξ, z) (eq. 17) appended; the covariance grows by two rows and"
+         " two columns.",
+        "The new landmark's own block is Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ (eq. 18), with G_p, G_z from "
+         "measurement.inverse_observe.",
+        "Its cross-covariance with the whole old state is Σ_mx = G_p Σ_ξ,· (G_p times the robot's rows "
+         "cov[:3, :]), and Σ_xm = Σ_mxᵀ on the other side: the result must stay symmetric.",
+        "out = zeros((n+2, n+2)); out[:n, :n] = Σ; out[n:, :n] = G_p Σ[:3, :]; out[:n, n:] = out[n:, :n].T; "
+         "out[n:, n:] = Σ_m.",
+    ],
+}
+hint = hint_ladder(HINTS)

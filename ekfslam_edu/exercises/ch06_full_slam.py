@@ -17,7 +17,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ekfslam_edu import metrics, motion, pipeline
-from ekfslam_edu.exercises import ExerciseFailed, call, compare, passed, unpack
+from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed, unpack
 from ekfslam_edu.slam import EKFSLAM
 from ekfslam_edu.accuracy import true_observation
 from ekfslam_edu.camera import Observation
@@ -88,6 +88,10 @@ def _variant(sr, mode):
         if mode == "update_first":
             for o in sr.by_frame[k]:
                 slam.update(*o)
+        if mode == "swapped_wheels":
+            while i + 1 < n and t[i + 1] <= tf:
+                slam.predict(sr.ds_r[i], sr.ds_l[i])
+                i += 1
         if mode == "strict":
             while i + 1 < n and t[i + 1] < tf:
                 slam.predict(sr.ds_l[i], sr.ds_r[i])
@@ -107,7 +111,7 @@ def _variant(sr, mode):
     return means
 
 
-HINTS = {
+LOOP_MISTAKES = {
     "strict": "a frame taken exactly at an encoder sample's time must come after that sample's prediction: "
               "predict while encoder_t[i+1] <= frame_t (not <)",
     "start_time": "ds_l[i], ds_r[i] is the motion from encoder_t[i] to encoder_t[i+1]: use it only when its end "
@@ -116,9 +120,12 @@ HINTS = {
                     "correct a pose from the past",
     "all_predictions_first": "you ran every prediction first and every update afterwards: each frame must be used "
                              "at its own time, between the predictions (time synchronisation)",
+    "swapped_wheels": "the wheels are swapped: slam.predict takes (ds_l, ds_r), left first — with them swapped the "
+                      "filter turns right where the robot turned left",
 }
 
 
+@exercise("slam_loop")
 def check_slam_loop(func) -> None:
     """Check ``func(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations) -> (frame_means, frame_covs)``."""
     sr = small_run()
@@ -132,7 +139,7 @@ def check_slam_loop(func) -> None:
         if not hasattr(seq, "__len__") or len(seq) != n_frames:
             raise ExerciseFailed(f"{what} must have one entry per frame ({n_frames}), got "
                                  f"{len(seq) if hasattr(seq, '__len__') else type(seq).__name__}")
-    variants = {m: _variant(sr, m) for m in HINTS}
+    variants = {m: _variant(sr, m) for m in LOOP_MISTAKES}
     for k in range(n_frames):
         inputs = f"frame {k} (t = {sr.frame_t[k]:.3f} s, {len(sr.by_frame[k])} observations)"
         got = np.asarray(means[k], dtype=float).reshape(-1)
@@ -140,7 +147,7 @@ def check_slam_loop(func) -> None:
         if got.size != exp.size:
             raise ExerciseFailed(f"frame_means for {inputs}: state has {got.size} entries, expected {exp.size} "
                                  f"(3 + 2 × {(exp.size - 3) // 2} landmarks) — was every observation used?")
-        hints = [(variants[m][k], HINTS[m]) for m in HINTS if variants[m][k].size == exp.size]
+        hints = [(variants[m][k], LOOP_MISTAKES[m]) for m in LOOP_MISTAKES if variants[m][k].size == exp.size]
         compare(got, exp, "state mean after the frame", inputs, hints, atol=1e-9)
         cov = np.asarray(covs[k], dtype=float)
         if cov.shape != (exp.size, exp.size):
@@ -169,6 +176,7 @@ def reference_landmark_rmse(estimated, truth) -> float:
     return metrics.position_rmse(np.array([estimated[i] for i in ids]), np.array([truth[i] for i in ids]))
 
 
+@exercise("landmark_rmse")
 def check_landmark_rmse(func) -> None:
     """Check ``func(estimated, truth) -> float``: dicts ``{marker_id: (x, y)}``; ids not in truth ignored."""
     for est, truth in rmse_cases():
@@ -197,3 +205,26 @@ def check_landmark_rmse(func) -> None:
             raise ExerciseFailed(f"landmark_rmse for {inputs}: returned {got_f}; skip ids that are not in the true map")
         compare(got_f, exp, "landmark RMSE [m]", inputs, hints, atol=1e-12)
     passed(f"landmark_rmse matches metrics.position_rmse on {len(rmse_cases())} maps (matched by id)")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "slam_loop": [
+        "Go through the frames in time order; before a frame is used, predict with every encoder interval "
+         "that ends at or before the frame's time.",
+        "ds_l[i], ds_r[i] is the motion from encoder_t[i] to encoder_t[i+1]: keep the index i of the encoder "
+         "sample the filter is at, and predict while encoder_t[i+1] <= frame_t[k].",
+        "slam.predict takes the wheels left first, (ds_l, ds_r). After the predictions, update with every "
+         "(marker_id, r, phi) of the frame (slam.update adds a new marker itself).",
+        "After each frame append slam.mean and slam.cov (both are copies) to the two lists, and return them.",
+    ],
+    "landmark_rmse": [
+        "Match landmarks by marker id; skip estimated ids that are not in the true map.",
+        "For each matched id the error is the distance ‖m̂ − m‖; the RMSE is the square root of the mean "
+         "squared distance.",
+        "Average over landmarks, not over x and y separately: √(mean over ids of dx² + dy²).",
+        "ids = [i for i in estimated if i in truth]; return float(np.sqrt(np.mean([squared distance of each "
+         "id]))).",
+    ],
+}
+hint = hint_ladder(HINTS)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ekfslam_edu import metrics
-from ekfslam_edu.exercises import ExerciseFailed, call, expect_close, passed
+from ekfslam_edu.exercises import ExerciseFailed, call, exercise, expect_close, hint_ladder, passed
 
 
 def _as_float(value, what: str, inputs: str) -> float:
@@ -55,6 +55,7 @@ def nees_cases():
     return cases
 
 
+@exercise("pose_nees")
 def check_pose_nees(func) -> None:
     """Check ``func(estimate, truth, cov) -> float`` against ``metrics.nees(metrics.pose_error(...), cov)``."""
     cases = nees_cases()
@@ -86,6 +87,7 @@ def bounds_cases():
     return [(3, 1, 0.95), (3, 50, 0.95), (2, 1, 0.95), (2, 250, 0.95), (1, 10, 0.99), (3, 20, 0.9)]
 
 
+@exercise("chi2_bounds")
 def check_chi2_bounds(func) -> None:
     """Check ``func(dof, runs, confidence) -> (lower, upper)`` against :func:`metrics.chi2_bounds`."""
     cases = bounds_cases()
@@ -119,3 +121,22 @@ def check_chi2_bounds(func) -> None:
                                      f"{np.round(expected, 4).tolist()} — {hint}")
         expect_close(got, expected, "(lower, upper)", inputs=inputs, rtol=1e-6)
     passed(f"chi2_bounds matches metrics.chi2_bounds on {len(cases)} cases")
+
+
+# ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
+HINTS = {
+    "pose_nees": [
+        "The NEES is eᵀ Σ⁻¹ e with e = estimate − truth.",
+        "Wrap the heading error to (−π, π] (geometry.wrap_angle): headings π − 0.01 and −π + 0.01 are 0.02 "
+         "apart.",
+        "Do not form Σ⁻¹: solve Σ w = e with np.linalg.solve and return e @ w.",
+        "e = estimate − truth; e[2] = wrap_angle(e[2]); return float(e @ np.linalg.solve(cov, e)).",
+    ],
+    "chi2_bounds": [
+        "The average of `runs` independent χ²(dof) values is a χ²(runs·dof) variable divided by runs.",
+        "Two-sided at confidence c: put (1 − c)/2 in each tail.",
+        "metrics.chi2_ppf(p, df) gives the quantiles with df = runs·dof; divide both by runs.",
+        "tail = (1 − confidence)/2; return chi2_ppf(tail, dof·runs)/runs, chi2_ppf(1 − tail, dof·runs)/runs.",
+    ],
+}
+hint = hint_ladder(HINTS)
