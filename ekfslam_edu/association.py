@@ -1,0 +1,684 @@
+"""Data association: which mapped landmark did each observation come from? (Probabilistic Robotics 10.3).
+
+The filter (:class:`ekfslam_edu.slam.EKFSLAM`) assumes known association: every observation carries
+the id of its marker. When ids are missing (reflectors, poles, lidar corners) or wrong (a misread
+ArUco or MR.CLAM barcode), something must decide per frame, from the geometry alone, which landmark
+each observation ``z_i = (r_i, φ_i)`` belongs to, whether it is a new landmark, or whether it should
+be dropped. One small interface serves the pipeline for every such rule::
+
+    assoc = make_association("jcbb")                 # or KnownAssociation(), NearestNeighbour(...)
+    for each frame:
+        decisions = assoc.associate(slam, observations)   # [(landmark_id | NEW | REJECT, r, φ)], no state change
+        ...or, doing the updates too:
+        outcomes = assoc.process(slam, observations)      # associate → EKFSLAM.update → after_frame
+
+The rules:
+
+- :class:`KnownAssociation` — the ids as given (today's filter, bit for bit), optionally with the
+  Mahalanobis χ² gate that catches misread ids.
+- :class:`NearestNeighbour` — maximum likelihood (Thrun, Burgard, Fox, *Probabilistic Robotics*,
+  Table 10.2): the landmark with the smallest Mahalanobis distance ``d² = νᵀ S⁻¹ ν``, accepted when
+  ``d²`` passes the χ²(2) gate; a new landmark when the best ``d²`` exceeds the new-landmark threshold α
+  (Table 10.2's α); in between the observation is rejected (too far to match, too close to be sure it
+  is new).
+- :class:`JCBB` — joint compatibility branch and bound (Neira & Tardós, IEEE T-RA 17(6), 2001): the
+  largest set of pairings of one frame's observations that is *jointly* compatible, i.e. whose stacked
+  innovation passes a χ²(2k) test with the full joint covariance (cross terms through the shared
+  robot pose included); individual compatibility (the χ²(2) gate) pre-selects the candidates.
+- :class:`LandmarkQuality` — the textbook's landmark existence test (10.3.3, "provisional landmark
+  list"): a new landmark is provisional until it has been seen in ``min_observations`` frames; one not
+  confirmed within ``window`` frames of its creation is removed from the state
+  (:meth:`EKFSLAM.remove_landmark`), so one bad observation does not leave a spurious landmark.
+
+:class:`AssociationLog` scores an associator against ground-truth ids (precision, recall, spurious
+and missed landmarks, map error); :func:`inject_misread_ids` makes wrong ids for the gate experiment.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from scipy.stats import chi2
+
+from ekfslam_edu._validate import finite_scalar, nonnegative_scalar
+from ekfslam_edu.geometry import wrap_angle
+
+#: Decision: the observation starts a new landmark.
+NEW = "new"
+#: Decision: the observation is not used (gated out, or ambiguous).
+REJECT = "reject"
+
+CHOICES = ("known", "nn", "jcbb")
+
+
+class Decision(NamedTuple):
+    """What to do with one observation: ``target`` is a landmark id, :data:`NEW` or :data:`REJECT`."""
+
+    target: object
+    r: float
+    phi: float
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One observation after :meth:`Association.process`: the decision and what the filter did."""
+
+    observation_index: int
+    target: object              # landmark id, NEW or REJECT (as decided)
+    landmark_id: int | None     # the landmark updated or created (None if rejected)
+    result: object = None       # the filter's UpdateResult (None if rejected)
+
+
+# ------------------------------------------------------------------ parameter checks
+def _probability(p, name: str) -> float:
+    p = finite_scalar(p, name)
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"{name} must lie in (0, 1), got {p}")
+    return p
+
+
+def _positive_int(v, name: str) -> int:
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or v < 1:
+        raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    return int(v)
+
+
+def chi2_threshold(probability: float, dof: int) -> float:
+    """The χ²(``dof``) quantile at ``probability``: a correct innovation stays below it that often."""
+    return float(chi2.ppf(probability, dof))
+
+
+# ------------------------------------------------------------------ predicted observations of the whole map
+@dataclass(frozen=True)
+class MapPrediction:
+    """Every mapped landmark's predicted observation and the joint covariance of all of them.
+
+    ``z_hat[j]`` = ``h(ξ, m_j)`` (eq. 12, 16); ``HPH`` = ``H Σ Hᵀ`` for the stacked Jacobian
+    ``H = [H_1; …; H_N]`` with ``H_j = H_ν,j F_j`` (eq. 13-14), a ``2N x 2N`` matrix whose off-diagonal
+    blocks are the correlations between predictions through the shared robot pose and map. The joint
+    innovation covariance of a hypothesis pairing observations ``i`` with landmarks ``j_i`` is the
+    sub-block of ``HPH`` for ``j_1 … j_k`` plus ``blockdiag(Q_i)``.
+    """
+
+    ids: list
+    z_hat: np.ndarray     # (N, 2)
+    HPH: np.ndarray       # (2N, 2N)
+
+    @classmethod
+    def of(cls, slam) -> MapPrediction:
+        ids = slam.landmark_ids
+        mu, P = slam.mean, slam.cov
+        n, N = mu.size, len(ids)
+        H = np.zeros((2 * N, n))
+        z_hat = np.empty((N, 2))
+        x, y, th = mu[:3]
+        for j, mid in enumerate(ids):
+            i = slam.index(mid)
+            dx, dy = mu[i] - x, mu[i + 1] - y
+            q = dx * dx + dy * dy
+            r = math.sqrt(q)
+            z_hat[j] = r, wrap_angle(math.atan2(dy, dx) - th)
+            rows = H[2 * j:2 * j + 2]
+            rows[:, :3] = [[-dx / r, -dy / r, 0.0], [dy / q, -dx / q, -1.0]]       # eq. 13, robot block
+            rows[:, i:i + 2] = [[dx / r, dy / r], [-dy / q, dx / q]]              # eq. 13, landmark block
+        HPH = H @ P @ H.T
+        return cls(ids, z_hat, 0.5 * (HPH + HPH.T))
+
+    def innovations(self, z: np.ndarray) -> np.ndarray:
+        """``ν_ij = z_i - ẑ_j`` for observations ``z`` (M, 2): shape (M, N, 2), bearings wrapped."""
+        nu = z[:, None, :] - self.z_hat[None, :, :]
+        nu[..., 1] = wrap_angle(nu[..., 1])
+        return nu
+
+    def mahalanobis(self, z: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """Individual ``d²_ij = ν_ijᵀ S_ij⁻¹ ν_ij`` with ``S_ij = H_j Σ H_jᵀ + Q_i``: shape (M, N)."""
+        N = len(self.ids)
+        if N == 0:
+            return np.empty((z.shape[0], 0))
+        blocks = np.stack([self.HPH[2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(N)])   # (N, 2, 2)
+        S = blocks[None, :, :, :] + Q[:, None, :, :]                                       # (M, N, 2, 2)
+        nu = self.innovations(z)
+        return np.einsum("mni,mnij,mnj->mn", nu, np.linalg.inv(S), nu)
+
+    def joint_nis(self, pairs, z: np.ndarray, Q: np.ndarray) -> float:
+        """Joint ``D² = νᵀ S⁻¹ ν`` of the stacked innovation of ``pairs`` [(obs i, landmark slot j)].
+
+        ``S`` is the full joint covariance (cross terms included), so D² follows χ²(2k) when every
+        pairing is right (Neira & Tardós 2001, eq. 9-10).
+        """
+        k = len(pairs)
+        if k == 0:
+            return 0.0
+        idx = np.array([[2 * j, 2 * j + 1] for _, j in pairs]).reshape(-1)
+        S = self.HPH[np.ix_(idx, idx)].copy()
+        nu = np.empty(2 * k)
+        for a, (i, j) in enumerate(pairs):
+            S[2 * a:2 * a + 2, 2 * a:2 * a + 2] += Q[i]
+            d = z[i] - self.z_hat[j]
+            nu[2 * a:2 * a + 2] = d[0], wrap_angle(d[1])
+        L = np.linalg.cholesky(S)
+        w = np.linalg.solve(L, nu)
+        return float(w @ w)
+
+
+def _observation_arrays(slam, observations):
+    """``z`` (M, 2) and the filter's noise ``Q_i`` at each observation (M, 2, 2) — what ``update`` uses."""
+    z = np.array([[float(o[1]), wrap_angle(float(o[2]))] for o in observations], dtype=float).reshape(-1, 2)
+    Q = np.array([slam.noise(r, phi) for r, phi in z]).reshape(-1, 2, 2)
+    return z, Q
+
+
+# ------------------------------------------------------------------ the landmark-quality rule
+class LandmarkQuality:
+    """Provisional landmarks (Probabilistic Robotics 10.3.3): confirm by re-observation or remove.
+
+    A landmark created by the associator is provisional. It is confirmed once it has been observed
+    in ``min_observations`` frames (its creation counts as one); if ``window`` frames pass since its
+    creation without that, :meth:`after_frame` removes it from the filter's state. Frames are the
+    calls of :meth:`Association.process` (every camera frame of the room run, every measurement time
+    of MR.CLAM).
+
+    Parameters
+    ----------
+    window : int
+        Frames a provisional landmark has to be confirmed (≥ 1).
+    min_observations : int
+        Frames with an observation of the landmark needed to confirm it (≥ 1; 1 confirms at once).
+    """
+
+    def __init__(self, window: int = 20, min_observations: int = 3):
+        self.window = _positive_int(window, "window")
+        self.min_observations = _positive_int(min_observations, "min_observations")
+        self.reset()
+
+    def reset(self) -> None:
+        self._created: dict[int, int] = {}     # provisional landmark id -> frame of its creation
+        self._seen: dict[int, int] = {}        # provisional landmark id -> frames it was observed in
+        self.removed: list[int] = []
+
+    def created(self, landmark_id: int, frame: int) -> None:
+        self._created[landmark_id] = frame
+        self._seen[landmark_id] = 1
+
+    def observed(self, landmark_id: int) -> None:
+        if landmark_id in self._seen:
+            self._seen[landmark_id] += 1
+
+    @property
+    def provisional(self) -> list[int]:
+        return list(self._created)
+
+    def after_frame(self, slam, frame: int) -> list[int]:
+        """Confirm or remove provisional landmarks; return the ids removed in this frame."""
+        gone = []
+        for lid in list(self._created):
+            if self._seen[lid] >= self.min_observations:
+                del self._created[lid], self._seen[lid]          # confirmed: a normal landmark from now on
+            elif frame - self._created[lid] >= self.window:
+                del self._created[lid], self._seen[lid]
+                if lid in slam.landmark_ids:
+                    slam.remove_landmark(lid)
+                gone.append(lid)
+        self.removed.extend(gone)
+        return gone
+
+
+# ------------------------------------------------------------------ the interface
+class Association:
+    """Base: per-frame association, then the filter updates, then the landmark-quality rule.
+
+    Subclasses implement :meth:`associate`. :meth:`process` applies the decisions to the filter in
+    the observations' order: a landmark id → ``slam.update(id, r, φ)``; :data:`NEW` → a new landmark
+    under a fresh id (``first_new_id``, ``first_new_id + 1``, …, never reused); :data:`REJECT` → nothing.
+    """
+
+    name = "base"
+
+    def __init__(self, quality: LandmarkQuality | None = None, first_new_id: int = 0):
+        if quality is not None and not isinstance(quality, LandmarkQuality):
+            raise TypeError(f"quality must be a LandmarkQuality or None, got {type(quality).__name__}")
+        self.quality = quality
+        self.first_new_id = int(first_new_id)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything about a previous run (new-landmark ids, provisional landmarks, frame count)."""
+        self._next_id = self.first_new_id
+        self.frame = 0
+        if self.quality is not None:
+            self.quality.reset()
+
+    def associate(self, slam, observations) -> list[Decision]:   # pragma: no cover - abstract
+        """Decide for each observation ``(marker_id, r, φ)``; the state is not changed."""
+        raise NotImplementedError
+
+    def new_landmark_id(self, slam) -> int:
+        while self._next_id in slam.landmark_ids:
+            self._next_id += 1
+        lid = self._next_id
+        self._next_id += 1
+        return lid
+
+    def after_frame(self, slam) -> list[int]:
+        """The landmark-quality rule after a frame's updates; returns the landmark ids removed."""
+        gone = [] if self.quality is None else self.quality.after_frame(slam, self.frame)
+        self.frame += 1
+        return gone
+
+    def finish(self, slam) -> list[int]:
+        """End of the run: landmarks still provisional were never confirmed, so they leave the map.
+
+        (The textbook keeps them on a provisional list, not in the map; see :class:`LandmarkQuality`.)
+        """
+        if self.quality is None:
+            return []
+        gone = [lid for lid in self.quality.provisional if lid in slam.landmark_ids]
+        for lid in gone:
+            slam.remove_landmark(lid)
+        self.quality._created.clear()
+        self.quality._seen.clear()
+        self.quality.removed.extend(gone)
+        return gone
+
+    def process(self, slam, observations) -> list[Outcome]:
+        """Associate one frame's observations, update the filter, apply the quality rule."""
+        observations = list(observations)
+        decisions = self.associate(slam, observations) if observations else []
+        out = []
+        for k, d in enumerate(decisions):
+            if d.target is REJECT:
+                out.append(Outcome(k, REJECT, None, None))
+                continue
+            if d.target is NEW:
+                lid = self.new_landmark_id(slam)
+                res = slam.update(lid, d.r, d.phi)
+                if self.quality is not None:
+                    self.quality.created(lid, self.frame)
+            else:
+                lid = d.target
+                new = lid not in slam.landmark_ids
+                res = slam.update(lid, d.r, d.phi)
+                if self.quality is not None:
+                    if new:
+                        self.quality.created(lid, self.frame)
+                    elif res.accepted:
+                        self.quality.observed(lid)
+            out.append(Outcome(k, d.target, lid, res))
+        self.after_frame(slam)
+        return out
+
+
+class KnownAssociation(Association):
+    """The ids as given (the course's filter so far).
+
+    Parameters
+    ----------
+    gate_probability : float, optional
+        If given, a re-observation whose Mahalanobis distance to its id's landmark exceeds the χ²(2)
+        quantile at this probability is rejected — the gate that catches misread ids. ``None``
+        (default) uses every observation, exactly as ``EKFSLAM.update`` in a loop.
+    quality : LandmarkQuality, optional
+        Off by default (known ids need no existence test, and the results stay bit for bit).
+    """
+
+    name = "known"
+
+    def __init__(self, gate_probability=None, quality=None):
+        self.gate = None if gate_probability is None else chi2_threshold(
+            _probability(gate_probability, "gate_probability"), 2)
+        super().__init__(quality)
+
+    def associate(self, slam, observations) -> list[Decision]:
+        out = []
+        known = set(slam.landmark_ids)
+        for o in observations:
+            mid, r, phi = int(o[0]), float(o[1]), float(o[2])
+            if self.gate is not None and mid in known:
+                z_hat, S = slam.predicted_observation(mid, Q=slam.noise(r, phi))
+                nu = np.array([r - z_hat[0], wrap_angle(phi - z_hat[1])])
+                if float(nu @ np.linalg.solve(S, nu)) > self.gate:
+                    out.append(Decision(REJECT, r, phi))
+                    continue
+            out.append(Decision(mid, r, phi))
+        return out
+
+
+class _GeometricAssociation(Association):
+    """Shared parameters of the id-free rules: the χ²(2) gate and the new-landmark threshold α."""
+
+    def __init__(self, gate_probability=0.99, alpha=None, quality="default", first_new_id=0):
+        self.gate_probability = _probability(gate_probability, "gate_probability")
+        self.gate = chi2_threshold(self.gate_probability, 2)
+        # default α: well beyond the gate, so an observation just outside it is rejected, not mapped twice
+        self.alpha = chi2_threshold(1 - 1e-6, 2) if alpha is None else nonnegative_scalar(alpha, "alpha")
+        if isinstance(quality, str) and quality == "default":
+            quality = LandmarkQuality()
+        super().__init__(quality, first_new_id)
+
+    def _unpaired(self, d2_row) -> str:
+        """Thrun's Table 10.2 rule for an observation not matched: new if the best d² exceeds α."""
+        best = float(np.min(d2_row)) if d2_row.size else math.inf
+        return NEW if best > self.alpha else REJECT
+
+
+class NearestNeighbour(_GeometricAssociation):
+    """Maximum-likelihood association with a χ²(2) gate and a new-landmark threshold α (Table 10.2).
+
+    For each observation the landmark with the smallest Mahalanobis distance ``d²`` wins if
+    ``d² ≤ gate``; otherwise it is a new landmark when ``d² > α`` and rejected when not. Within one
+    frame a landmark is given to at most one observation (the closest pairs first), since one marker
+    yields one detection per frame.
+
+    Parameters
+    ----------
+    gate_probability : float
+        In (0, 1): the χ²(2) quantile that individual compatibility uses (default 0.99).
+    alpha : float, optional
+        ≥ 0: Mahalanobis distance (squared) beyond which an observation founds a new landmark
+        (default the χ²(2) quantile at 1 - 10⁻⁶, 27.6).
+    quality : LandmarkQuality or None
+        The landmark-quality rule (default ``LandmarkQuality()``).
+    """
+
+    name = "nn"
+
+    def associate(self, slam, observations) -> list[Decision]:
+        z, Q = _observation_arrays(slam, observations)
+        pred = MapPrediction.of(slam)
+        d2 = pred.mahalanobis(z, Q)
+        target = [None] * len(z)
+        taken = set()
+        if d2.size:
+            for flat in np.argsort(d2, axis=None):          # greedy: the most compatible pairs first
+                i, j = divmod(int(flat), d2.shape[1])
+                if d2[i, j] > self.gate:
+                    break
+                if target[i] is None and j not in taken:
+                    target[i] = pred.ids[j]
+                    taken.add(j)
+        return [Decision(target[i] if target[i] is not None else self._unpaired(d2[i]), float(z[i, 0]),
+                         float(z[i, 1])) for i in range(len(z))]
+
+
+def jcbb(pred: MapPrediction, z: np.ndarray, Q: np.ndarray, gate: float, joint_probability: float,
+         max_nodes: int = 100_000):
+    """Joint compatibility branch and bound (Neira & Tardós 2001) over one frame.
+
+    Finds the hypothesis — each observation paired with a distinct landmark or with none — with the
+    most pairings whose joint NIS passes ``χ²(2k)`` at ``joint_probability``; ties go to the smaller
+    joint NIS. Only individually compatible pairs (``d²_ij ≤ gate``) are candidates. The bound: a branch
+    is abandoned when even pairing all remaining observations cannot beat the best, or equal it
+    with a smaller NIS (a NIS can only grow as pairings are added).
+
+    Returns
+    -------
+    pairing : list
+        Landmark slot (index into ``pred.ids``) per observation, or ``None``.
+    nis : float
+        Joint NIS of the best hypothesis (0 for no pairings).
+    d2 : (M, N) ndarray
+        The individual Mahalanobis distances (for the new-landmark test).
+    nodes : int
+        Hypotheses examined (the cost the benchmark reports).
+    """
+    M = z.shape[0]
+    d2 = pred.mahalanobis(z, Q)
+    cand = [[int(j) for j in np.argsort(d2[i]) if d2[i, j] <= gate] for i in range(M)] if d2.size else [[]] * M
+    limits = [0.0] + [chi2_threshold(joint_probability, 2 * k) for k in range(1, M + 1)]
+    best = {"pairs": [], "k": 0, "nis": 0.0}
+    nodes = 0
+
+    def search(i, pairs, used, nis):
+        nonlocal nodes
+        nodes += 1
+        if i == M:
+            k = len(pairs)
+            if k > best["k"] or (k == best["k"] and k > 0 and nis < best["nis"]):
+                best.update(pairs=list(pairs), k=k, nis=nis)
+            return
+        if nodes > max_nodes:
+            return
+        for j in cand[i]:
+            if j in used:
+                continue
+            trial = pairs + [(i, j)]
+            d = pred.joint_nis(trial, z, Q)
+            if d <= limits[len(trial)]:
+                search(i + 1, trial, used | {j}, d)
+        # the star branch (observation i unpaired): only if it can still beat or equal-and-improve the best
+        k_max = len(pairs) + (M - i - 1)
+        if k_max > best["k"] or (k_max == best["k"] and nis < best["nis"]):
+            search(i + 1, pairs, used, nis)
+
+    search(0, [], frozenset(), 0.0)
+    pairing = [None] * M
+    for i, j in best["pairs"]:
+        pairing[i] = j
+    return pairing, best["nis"], d2, nodes
+
+
+class JCBB(_GeometricAssociation):
+    """Joint compatibility branch and bound (Neira & Tardós 2001) with Table 10.2's new-landmark rule.
+
+    Parameters
+    ----------
+    gate_probability : float
+        In (0, 1): individual compatibility, the χ²(2) pre-gate (default 0.99).
+    joint_probability : float
+        In (0, 1): the joint χ²(2k) test (default: ``gate_probability``).
+    alpha, quality
+        As for :class:`NearestNeighbour`.
+    """
+
+    name = "jcbb"
+
+    def __init__(self, gate_probability=0.99, joint_probability=None, alpha=None, quality="default",
+                 first_new_id=0):
+        super().__init__(gate_probability, alpha, quality, first_new_id)
+        self.joint_probability = self.gate_probability if joint_probability is None else _probability(
+            joint_probability, "joint_probability")
+        self.last_nodes = 0
+
+    def associate(self, slam, observations) -> list[Decision]:
+        z, Q = _observation_arrays(slam, observations)
+        pred = MapPrediction.of(slam)
+        pairing, _, d2, self.last_nodes = jcbb(pred, z, Q, self.gate, self.joint_probability)
+        return [Decision(pred.ids[j] if j is not None else self._unpaired(d2[i]), float(z[i, 0]), float(z[i, 1]))
+                for i, j in enumerate(pairing)]
+
+
+def make_association(name: str, gate_probability=None, alpha=None, window=None, min_observations=None):
+    """An associator by name (``known``, ``nn``, ``jcbb``), all parameters checked before anything runs.
+
+    ``None`` keeps a parameter's default. For ``known``, ``gate_probability`` turns on the misread-id
+    gate and the landmark-quality parameters are not used.
+    """
+    if name not in CHOICES:
+        raise ValueError(f"association must be one of {', '.join(CHOICES)}; got {name!r}")
+    if name == "known":
+        if alpha is not None or window is not None or min_observations is not None:
+            raise ValueError("alpha, window and min_observations apply to nn and jcbb, not to known association")
+        return KnownAssociation(gate_probability)
+    q = {k: v for k, v in (("window", window), ("min_observations", min_observations)) if v is not None}
+    kw = {"alpha": alpha, "quality": LandmarkQuality(**q)}
+    if gate_probability is not None:
+        kw["gate_probability"] = gate_probability
+    return (NearestNeighbour if name == "nn" else JCBB)(**kw)
+
+
+# ------------------------------------------------------------------ scoring against ground-truth ids
+@dataclass
+class AssociationLog:
+    """Bookkeeping that scores an associator against the true ids, frame by frame.
+
+    Each estimated landmark is labelled with the true id of the observation that created it. An
+    observation's decision is *correct* when
+
+    - it was paired with a landmark whose label is the observation's true id, or
+    - it founded a new landmark and no landmark in the map at that moment carried its true id.
+
+    Rejections are neither. **Precision** = correct / (paired + new), the share of the decisions that
+    were used and right; **recall** = correct / all observations, the share of the observations that
+    ended up where they belong. Use it as ``log.record(slam, assoc.process(slam, obs), true_ids)``.
+    """
+
+    labels: dict = field(default_factory=dict)     # landmark id -> true id of the creating observation
+    n_observations: int = 0
+    n_correct: int = 0
+    n_used: int = 0
+    n_rejected: int = 0
+    n_wrong_pairings: int = 0
+    n_wrong_new: int = 0
+    observed_true_ids: set = field(default_factory=set)
+    hits: dict = field(default_factory=dict)      # landmark id -> observations associated with it (creation included)
+
+    def record(self, slam, outcomes, true_ids, mapped_before) -> None:
+        """Score one frame. ``mapped_before``: the map's landmark ids before the frame's updates."""
+        present = {self.labels[m] for m in mapped_before if m in self.labels}
+        for o, t in zip(outcomes, true_ids, strict=True):
+            t = int(t)
+            self.n_observations += 1
+            self.observed_true_ids.add(t)
+            if o.landmark_id is None:
+                self.n_rejected += 1
+                continue
+            self.n_used += 1
+            created = o.result is not None and o.result.new_landmark
+            if created:
+                ok = t not in present
+                self.labels[o.landmark_id] = t
+                present.add(t)
+                self.n_wrong_new += not ok
+            else:
+                if o.result is not None and not o.result.accepted:        # the filter's own gate said no
+                    self.n_used -= 1
+                    self.n_rejected += 1
+                    continue
+                ok = self.labels.get(o.landmark_id) == t
+                self.n_wrong_pairings += not ok
+            self.hits[o.landmark_id] = self.hits.get(o.landmark_id, 0) + 1
+            self.n_correct += ok
+
+    def summary(self, slam, true_markers: dict) -> dict:
+        """Precision, recall, spurious and missed landmarks, landmark RMSE at the end of the run.
+
+        Each true marker is represented by the estimated landmark with its label that was observed
+        most often; every other landmark in the final map (a second copy, or one whose label is not a
+        true marker) is *spurious*. A *missed* landmark is a true marker that was observed during the
+        run but has no representative at the end. The landmark RMSE is over the representatives.
+        """
+        final = slam.landmarks
+        rep = {}
+        for lid in final:
+            t = self.labels.get(lid)
+            if t in true_markers and (t not in rep or self.hits.get(lid, 0) > self.hits.get(rep[t], 0)):
+                rep[t] = lid
+        err = np.array([final[rep[t]] - np.asarray(true_markers[t], dtype=float) for t in sorted(rep)]).reshape(-1, 2)
+        observed = self.observed_true_ids & set(true_markers)
+        return {
+            "association_precision": self.n_correct / self.n_used if self.n_used else float("nan"),
+            "association_recall": self.n_correct / self.n_observations if self.n_observations else float("nan"),
+            "n_observations": self.n_observations,
+            "n_rejected": self.n_rejected,
+            "n_wrong_pairings": self.n_wrong_pairings,
+            "n_wrong_new": self.n_wrong_new,
+            "landmarks_mapped": len(rep),
+            "landmarks_observed": len(observed),
+            "spurious_landmarks": len(final) - len(rep),
+            "missed_landmarks": len(observed - set(rep)),
+            "landmark_rmse": float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) if rep else float("nan"),
+            "representatives": {int(t): int(rep[t]) for t in sorted(rep)},
+        }
+
+
+def inject_misread_ids(observations, fraction: float, valid_ids, seed: int = 0):
+    """Copy ``observations`` with a seeded ``fraction`` of ids replaced by a random *other* valid id.
+
+    Returns ``(misread, true_ids, flipped)``: the observations with the (possibly wrong) ids, the true
+    id of each, and a boolean mask of the ones changed.
+    """
+    fraction = finite_scalar(fraction, "fraction")
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"fraction must lie in [0, 1], got {fraction}")
+    valid = sorted(int(v) for v in valid_ids)
+    if len(valid) < 2:
+        raise ValueError("valid_ids must hold at least two ids (a misread needs another id to become)")
+    rng = np.random.default_rng(seed)
+    obs = list(observations)
+    flipped = rng.random(len(obs)) < fraction
+    out, true_ids = [], []
+    for o, f in zip(obs, flipped, strict=True):
+        mid = int(o[0])
+        true_ids.append(mid)
+        if f:
+            others = [v for v in valid if v != mid]
+            mid = others[int(rng.integers(len(others)))]
+        out.append(type(o)(mid, *o[1:]) if hasattr(o, "_fields") else (mid, *o[1:]))
+    return out, true_ids, flipped
+
+
+# ------------------------------------------------------------------ replaying a recorded run
+PREDICT, FRAME, POSE = "predict", "frame", "pose"
+
+
+def room_events(run, observations_for_frame=None, true_ids_for_frame=None):
+    """The events of a recorded room run (a :class:`ekfslam_edu.datasets.Run`), synchronised as
+    :func:`ekfslam_edu.pipeline.run_slam` does: each encoder sample → predict, then every frame taken
+    before the next sample → its observations, then the pose is recorded.
+
+    ``observations_for_frame(k)`` replaces ``run.observations.for_frame`` (e.g. with misread ids);
+    ``true_ids_for_frame(k)`` gives the ground-truth ids (default: the ids of ``run.observations``).
+    """
+    get_obs = observations_for_frame or run.observations.for_frame
+    get_true = true_ids_for_frame or (lambda k: [o.marker_id for o in run.observations.for_frame(k)])
+    ds_l, ds_r = run.wheel_displacements()
+    enc_t = np.asarray(run.encoder_t, dtype=float)
+    frame_t = np.asarray(run.frame_t, dtype=float)
+    k = 0
+    for i in range(enc_t.size):
+        if i > 0:
+            yield PREDICT, ds_l[i - 1], ds_r[i - 1]
+        t_next = enc_t[i + 1] if i + 1 < enc_t.size else math.inf
+        while k < frame_t.size and frame_t[k] < t_next - 1e-9:
+            yield FRAME, get_obs(k), get_true(k)
+            k += 1
+        yield POSE,
+
+
+@dataclass
+class Replay:
+    """What :func:`replay` produced: the filter at the end, the recorded poses and the scoring log."""
+
+    slam: object
+    poses: np.ndarray
+    log: AssociationLog
+    nodes: list = field(default_factory=list)      # JCBB hypotheses examined per frame with observations
+
+
+def replay(slam, association: Association, events) -> Replay:
+    """Run ``slam`` with ``association`` over ``events`` (``(PREDICT, ds_l, ds_r)``,
+    ``(FRAME, observations, true_ids)``, ``(POSE,)``), scoring every frame against the true ids."""
+    association.reset()
+    log = AssociationLog()
+    poses, nodes = [], []
+    for ev in events:
+        kind = ev[0]
+        if kind == PREDICT:
+            slam.predict(ev[1], ev[2])
+        elif kind == FRAME:
+            obs, true_ids = ev[1], ev[2]
+            before = slam.landmark_ids
+            outcomes = association.process(slam, obs)
+            if obs and isinstance(association, JCBB):
+                nodes.append(association.last_nodes)
+            log.record(slam, outcomes, true_ids, before)
+        elif kind == POSE:
+            poses.append(slam.pose)
+        else:
+            raise ValueError(f"events: unknown event kind {kind!r}")
+    association.finish(slam)
+    return Replay(slam, np.array(poses).reshape(-1, 3), log, nodes)
