@@ -47,7 +47,6 @@ def _pose_hints(pose, ds_l, ds_r, b, expected):
     ]
 
 
-@exercise("odometry_step")
 def _G_u_half_missing(pose, ds_l, ds_r, b, G_u):
     """G_u′ (eq. 4) written with Δs/b where the derivative of θ + Δθ/2 gives Δs/(2b), in G_u's column order."""
     a = pose[2] + 0.5 * (ds_r - ds_l) / b
@@ -60,6 +59,7 @@ def _G_u_half_missing(pose, ds_l, ds_r, b, G_u):
     return wrong
 
 
+@exercise("odometry_step")
 def check_odometry_step(func) -> None:
     """Check ``func(pose, ds_l, ds_r, b) -> (new_pose, G_xi, G_u)`` against eq. 1, 3 and 4."""
     for pose, ds_l, ds_r, b in odometry_cases():
