@@ -1,21 +1,35 @@
-"""Small argument checks shared by the package: bad input must fail loudly, naming the argument."""
+"""Small argument checks shared by the package: bad input must fail loudly, naming the argument.
+
+These run once, at a public boundary (a constructor, ``EKFSLAM.predict``/``update``, a model
+function called by a learner). Internal calls use the unchecked kernels (``motion._odometry_step``,
+``measurement._observe``, …), so the filter's inner loop does not pay for them again.
+"""
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
 
+_NUMERIC_KINDS = "iuf"          # numpy dtype kinds accepted as real numbers (not bool, complex, str, object)
+
 
 def finite_scalar(value, name: str) -> float:
     """Return ``value`` as a float, or raise naming ``name`` if it is not a finite real number."""
+    if isinstance(value, float):                      # the common case (float and np.float64), cheaply
+        if math.isfinite(value):
+            return float(value)
+        raise ValueError(f"{name} must be finite, got {value}")
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    if isinstance(value, np.ndarray) and value.dtype.kind not in _NUMERIC_KINDS:
+        raise TypeError(f"{name} must be a real number, got an array of dtype {value.dtype}")
     arr = np.asarray(value, dtype=float)
     if arr.ndim != 0 and arr.shape != (1,):
         raise ValueError(f"{name} must be a scalar, got shape {arr.shape}")
     out = float(arr.reshape(()))
-    if not np.isfinite(out):
+    if not math.isfinite(out):
         raise ValueError(f"{name} must be finite, got {out}")
     return out
 
@@ -34,8 +48,27 @@ def positive_scalar(value, name: str) -> float:
     return out
 
 
+def boolean(value, name: str) -> bool:
+    """A flag must be a real ``bool`` (``joseph='no'`` would otherwise be truthy)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
 def finite_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """Return ``value`` as a float array of exactly ``shape`` with finite entries, else raise."""
+    """Return ``value`` as a new float array of exactly ``shape`` with finite real entries, else raise.
+
+    Strings, bools and complex numbers are rejected even where numpy would convert them silently.
+    """
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in _NUMERIC_KINDS:
+            raise TypeError(f"{name} must hold real numbers, got an array of dtype {value.dtype}")
+    else:
+        items = np.asarray(value, dtype=object).reshape(-1) if not isinstance(value, (str, bytes)) else [value]
+        for v in items:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+                raise TypeError(f"{name} must hold real numbers with shape {shape}, found "
+                                f"{type(v).__name__} {v!r}")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -50,7 +83,12 @@ def finite_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
 def covariance(value, name: str, size: int, strict: bool = False) -> np.ndarray:
     """Return a symmetric positive semi-definite (``strict``: definite) ``size``x``size`` matrix, else raise."""
     arr = finite_array(value, name, (size, size))
-    scale = max(1.0, float(np.max(np.abs(arr))))
+    with np.errstate(over="ignore", invalid="ignore"):
+        sym = 0.5 * (arr + arr.T)
+        scale = max(1.0, float(np.max(np.abs(arr)))) if size else 1.0
+        # the filter squares and sums such entries: a matrix near the float limit would overflow there
+        if not (np.all(np.isfinite(sym)) and np.isfinite(scale * scale * size * 16.0)):
+            raise ValueError(f"{name} is too large to compute with (entries up to {scale:.3g} overflow)")
     if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * scale):
         raise ValueError(f"{name} must be symmetric")
     eig_min = float(np.min(np.linalg.eigvalsh(arr))) if size else 0.0
@@ -58,4 +96,16 @@ def covariance(value, name: str, size: int, strict: bool = False) -> np.ndarray:
         raise ValueError(f"{name} must be positive definite (smallest eigenvalue {eig_min:.3g})")
     if eig_min < -1e-12 * scale:
         raise ValueError(f"{name} must be positive semi-definite (smallest eigenvalue {eig_min:.3g})")
-    return 0.5 * (arr + arr.T)
+    return sym
+
+
+def marker_id(value) -> int:
+    """A marker id must be an integer (not a bool, not a float)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"marker_id must be an integer, got {type(value).__name__} {value!r}")
+    return int(value)
+
+
+def measurement_cov(Q) -> np.ndarray:
+    """``Q`` must be a symmetric positive-definite 2x2 matrix."""
+    return covariance(Q, "Q", 2, strict=True)

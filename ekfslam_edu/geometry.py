@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+_TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(angle):
@@ -10,6 +14,8 @@ def wrap_angle(angle):
 
     ``π`` maps to ``π`` and ``-π`` maps to ``π`` too, so a bearing difference never jumps by 2π.
     """
+    if isinstance(angle, float):        # the filter's scalar case; Python's % is numpy's mod, bit for bit
+        return math.pi - (math.pi - angle) % _TWO_PI
     a = np.asarray(angle, dtype=float)
     out = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
     return float(out) if out.ndim == 0 else out
@@ -38,20 +44,7 @@ def se2_to_matrix(a) -> np.ndarray:
     return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
 
 
-def transform_points_se2(pose, points) -> np.ndarray:
-    """Map ``(N, 2)`` points from the frame ``pose`` to its parent frame."""
-    x, y, t = pose
-    c, s = np.cos(t), np.sin(t)
-    p = np.atleast_2d(np.asarray(points, dtype=float))
-    return np.column_stack([x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]])
-
-
 # ---------------------------------------------------------------- SE(3)
-def rot_x(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 def rot_y(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])

@@ -8,62 +8,47 @@ only what the math says changes:
 - ``update`` (eq. 14-15): ``ΣHᵀ`` from the five touched columns, then one rank-2 O(n²) pass over Σ.
 - augmentation (eq. 17-20): a new 2-row/column block, O(n).
 
-:mod:`ekfslam_edu.textbook` is the same filter written with the literal full matrices; the tests
-require both to agree to 1e-9.
+The 2x2 Cholesky factor, the triangular solves and the symmetric rank-2 pass live in
+:mod:`ekfslam_edu.numerics`. :mod:`ekfslam_edu.textbook` is the same filter written with the literal
+full matrices; the tests require both to agree to 1e-9.
+
+Arguments are checked once, here, at the public methods; every step computes the new state first,
+checks that it is finite, and only then commits it — a rejected call leaves the filter bit-identical.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
 
 import numpy as np
 
-from ekfslam_edu import measurement, motion
+from ekfslam_edu import _validate, measurement, motion, numerics
 from ekfslam_edu._validate import covariance, finite_array, finite_scalar, nonnegative_scalar, positive_scalar
 from ekfslam_edu.geometry import wrap_angle
+from ekfslam_edu.results import UpdateResult
+
+__all__ = ["EKFSLAM", "UpdateResult", "chi2_gate_2dof", "POSE_DIM", "LANDMARK_DIM"]
 
 POSE_DIM = 3
 LANDMARK_DIM = 2
 
-
-@dataclass(frozen=True)
-class UpdateResult:
-    """What one call of :meth:`EKFSLAM.update` did.
-
-    ``innovation``, ``S`` and ``nis`` are ``None`` for a new landmark (nothing to compare against).
-    ``accepted`` is ``False`` only when the Mahalanobis gate rejected the observation; the state is
-    then unchanged.
-    """
-
-    marker_id: int
-    new_landmark: bool
-    accepted: bool
-    z: np.ndarray
-    z_hat: np.ndarray | None = None
-    innovation: np.ndarray | None = None
-    S: np.ndarray | None = None
-    nis: float | None = None
-
-
-def check_marker_id(marker_id) -> int:
-    if isinstance(marker_id, (bool, np.bool_)) or not isinstance(marker_id, numbers.Integral):
-        raise TypeError(f"marker_id must be an integer, got {type(marker_id).__name__} {marker_id!r}")
-    return int(marker_id)
-
-
-def check_measurement_cov(Q) -> np.ndarray:
-    """``Q`` must be a symmetric positive-definite 2x2 matrix."""
-    return covariance(Q, "Q", 2, strict=True)
+# kept under their old names for callers of the filter layer
+check_marker_id = _validate.marker_id
+check_measurement_cov = _validate.measurement_cov
 
 
 def chi2_gate_2dof(probability: float) -> float:
     """Threshold on the NIS that a correct 2-D innovation stays below with ``probability``.
 
-    For 2 degrees of freedom the χ² quantile has the closed form ``-2 ln(1 - p)``.
+    A teaching aside: for 2 degrees of freedom the χ² quantile has the closed form ``-2 ln(1 - p)``
+    (the tests check it equals ``scipy.stats.chi2.ppf(p, 2)``).
     """
     return -2.0 * math.log1p(-probability)
+
+
+def _finite(*arrays) -> bool:
+    return all(np.isfinite(a).all() for a in arrays)
 
 
 class EKFSLAM:
@@ -78,7 +63,7 @@ class EKFSLAM:
     wheelbase : float
         ``b`` in metres (eq. 1).
     k : float
-        Odometry error growth: ``Σ_u = diag((kΔs_r)², (kΔs_l)²)``.
+        Odometry error growth: ``Σ_u = diag((kΔs_l)², (kΔs_r)²)``.
     k_r, k_phi, sigma_r_min, sigma_phi_min : float
         Measurement noise model, eq. 10 with floors (see :func:`measurement.measurement_noise`).
     gate_probability : float, optional
@@ -87,12 +72,20 @@ class EKFSLAM:
         Use the Joseph form ``(I-KH)Σ(I-KH)ᵀ + KQKᵀ`` (O(n²), a few passes) instead of ``Σ - KSKᵀ``.
     capacity : int
         Landmarks to preallocate for; storage doubles whenever it fills.
+    min_landmark_range : float
+        A *new* landmark seen closer than this (metres, default :attr:`MIN_LANDMARK_RANGE`) is
+        rejected: at a tiny range the bearing is meaningless and the landmark's Jacobians blow up
+        every later update. Re-observations are not limited.
     """
 
+    #: Default closest range (m) at which a new landmark is accepted (a camera cannot resolve closer).
+    MIN_LANDMARK_RANGE = 0.05
+
     def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase, k, k_r, k_phi,
-                 sigma_r_min=0.0, sigma_phi_min=0.0, gate_probability=None, joseph=False, capacity=16):
+                 sigma_r_min=0.0, sigma_phi_min=0.0, gate_probability=None, joseph=False, capacity=16,
+                 min_landmark_range=MIN_LANDMARK_RANGE):
         pose = finite_array(pose, "pose", (3,))
-        pose[2] = wrap_angle(pose[2])
+        pose[2] = wrap_angle(float(pose[2]))
         pose_cov = np.zeros((3, 3)) if pose_cov is None else covariance(pose_cov, "pose_cov", 3)
         self.wheelbase = positive_scalar(wheelbase, "wheelbase")
         self.k = nonnegative_scalar(k, "k")
@@ -100,6 +93,7 @@ class EKFSLAM:
         self.k_phi = nonnegative_scalar(k_phi, "k_phi")
         self.sigma_r_min = nonnegative_scalar(sigma_r_min, "sigma_r_min")
         self.sigma_phi_min = nonnegative_scalar(sigma_phi_min, "sigma_phi_min")
+        self.min_landmark_range = positive_scalar(min_landmark_range, "min_landmark_range")
         if gate_probability is None:
             self.gate = None
         else:
@@ -107,7 +101,7 @@ class EKFSLAM:
             if not 0.0 < p < 1.0:
                 raise ValueError(f"gate_probability must lie in (0, 1), got {p}")
             self.gate = chi2_gate_2dof(p)
-        self.joseph = bool(joseph)
+        self.joseph = _validate.boolean(joseph, "joseph")
         if isinstance(capacity, bool) or not isinstance(capacity, numbers.Integral) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
 
@@ -119,12 +113,7 @@ class EKFSLAM:
         self._n = POSE_DIM          # active state dimension
         self._slots: dict[int, int] = {}   # marker id -> landmark slot (0, 1, …) in order first seen
         self._scratch = None                    # n x n work space, only for the Joseph form
-        self._set_row_buffer(size)
-
-    def _set_row_buffer(self, size: int) -> None:
-        # row blocks of about 512 kB: they stay in cache while the rank-2 update streams over Σ once
-        self._block_rows = max(16, min(size, (1 << 16) // max(size, 1)))
-        self._row_buffer = np.empty((self._block_rows, size))
+        self._downdate = numerics.SymmetricDowndate(size)
 
     # ------------------------------------------------------------ read-only views (copies)
     @property
@@ -161,13 +150,16 @@ class EKFSLAM:
     @property
     def landmarks(self) -> dict[int, np.ndarray]:
         """``{marker_id: (m_x, m_y)}`` for every mapped marker."""
-        return {mid: self._mu[self.index(mid): self.index(mid) + 2].copy() for mid in self._slots}
+        return {mid: self._mu[self._index(mid): self._index(mid) + 2].copy() for mid in self._slots}
 
     def index(self, marker_id) -> int:
         """Row of ``m_x`` of ``marker_id`` in the state vector (``m_y`` is the next row)."""
         marker_id = check_marker_id(marker_id)
         if marker_id not in self._slots:
             raise KeyError(f"marker {marker_id} is not in the map (known: {sorted(self._slots)})")
+        return self._index(marker_id)
+
+    def _index(self, marker_id: int) -> int:
         return POSE_DIM + LANDMARK_DIM * self._slots[marker_id]
 
     def landmark_cov(self, marker_id) -> np.ndarray:
@@ -175,8 +167,11 @@ class EKFSLAM:
         return self._cov[i:i + 2, i:i + 2].copy()
 
     def noise(self, r, phi) -> np.ndarray:
-        """The filter's measurement noise ``Q`` for an observation ``(r, φ)`` (eq. 10 with floors)."""
+        """The filter's measurement noise ``Q`` for an observation ``(r, φ)`` (eq. 10 with floors, φ wrapped)."""
         return measurement.measurement_noise(r, phi, self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)
+
+    def _noise(self, r: float, phi: float) -> np.ndarray:
+        return measurement._measurement_noise(r, phi, self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)
 
     # ------------------------------------------------------------ for data association (no state change)
     def predicted_observation(self, marker_id, Q=None):
@@ -187,10 +182,11 @@ class EKFSLAM:
         the state is not changed.
         """
         i = self.index(marker_id)
+        Q = None if Q is None else check_measurement_cov(Q)
         cols = [0, 1, 2, i, i + 1]
         z_hat, H_nu = measurement.observe(self._mu[:3], self._mu[i:i + 2])
         if Q is None:
-            Q = self.noise(z_hat[0], z_hat[1])
+            Q = self._noise(float(z_hat[0]), float(z_hat[1]))
         S = H_nu @ self._cov[np.ix_(cols, cols)] @ H_nu.T + Q
         return z_hat, 0.5 * (S + S.T)
 
@@ -220,128 +216,109 @@ class EKFSLAM:
 
         ``Σ_ξξ ← G_ξ Σ_ξξ G_ξᵀ + G_u Σ_u G_uᵀ`` and ``Σ_ξm ← G_ξ Σ_ξm``; the map block is untouched.
         """
-        new_pose, G_xi, G_u = motion.odometry_step(self._mu[:3], ds_l, ds_r, self.wheelbase)
-        sigma_u = motion.control_covariance(ds_l, ds_r, self.k)
+        ds_l, ds_r = finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r")
         n, P = self._n, self._cov
+        with np.errstate(over="ignore", invalid="ignore"):
+            new_pose, G_xi, G_u = motion._odometry_step(self._mu[:3], ds_l, ds_r, self.wheelbase)
+            sigma_u = motion._control_covariance(ds_l, ds_r, self.k)
+            robot = G_xi @ P[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T           # eq. 6, robot block
+            cross = G_xi @ P[:3, 3:n]                                            # eq. 6, robot-map block
+        if not _finite(new_pose, robot, cross):
+            raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
+                             f"or the filter's wheelbase={self.wheelbase!r}, k={self.k!r} are too extreme")
         self._mu[:3] = new_pose
-        robot = G_xi @ P[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T
         P[:3, :3] = 0.5 * (robot + robot.T)
-        if n > POSE_DIM:
-            cross = G_xi @ P[:3, 3:n]
-            P[:3, 3:n] = cross
-            P[3:n, :3] = cross.T
+        P[:3, 3:n] = cross
+        P[3:n, :3] = cross.T
 
     # ------------------------------------------------------------ update / augmentation
     def update(self, marker_id, r, phi, Q=None) -> UpdateResult:
         """Use one observation ``(r, φ)`` of marker ``marker_id``.
 
         A known id gives an EKF update (eq. 14-15); a new id is added to the map (eq. 17-20).
-        ``Q`` overrides the noise model for this observation. Every argument is checked before the
-        state changes, so a rejected call leaves the filter as it was.
+        ``Q`` overrides the noise model (eq. 10, evaluated at the wrapped ``φ``) for this observation.
+        Every argument is checked, and the new state computed and checked, before the state changes,
+        so a rejected call leaves the filter as it was.
         """
         marker_id = check_marker_id(marker_id)
         r = finite_scalar(r, "r")
         if r <= 0:
             raise ValueError(f"r must be > 0, got {r}")
-        phi = finite_scalar(phi, "phi")
-        Q = self.noise(r, phi) if Q is None else check_measurement_cov(Q)
-        z = np.array([r, wrap_angle(phi)])
+        z = np.array([r, wrap_angle(finite_scalar(phi, "phi"))])
+        with np.errstate(over="ignore"):
+            Q = self._noise(r, float(z[1])) if Q is None else check_measurement_cov(Q)
+        if not math.isfinite(Q[0, 0] + Q[1, 1]):
+            raise ValueError(f"the noise model's Q at r={r!r} overflows: k_r={self.k_r!r}, k_phi={self.k_phi!r} "
+                             "or r are too large")
         if marker_id in self._slots:
             return self._correct(marker_id, z, Q)
+        if r < self.min_landmark_range:
+            raise ValueError(f"r={r!r} m of new marker {marker_id} is below min_landmark_range="
+                             f"{self.min_landmark_range!r} m: too close to initialise a landmark")
         self._augment(marker_id, z, Q)
         return UpdateResult(marker_id=marker_id, new_landmark=True, accepted=True, z=z)
 
     def _correct(self, marker_id: int, z: np.ndarray, Q: np.ndarray) -> UpdateResult:
+        """eq. 14-15 with ``H_t = H_ν F_i``, using only the five columns of Σ that ``F_i`` picks."""
         n, mu, P = self._n, self._mu, self._cov
-        i = self.index(marker_id)
-        cols = [0, 1, 2, i, i + 1]                      # the five columns H_t = H_ν F_i touches (eq. 14)
-        z_hat, H_nu = measurement.observe(mu[:3], mu[i:i + 2])
+        i = self._index(marker_id)
+        cols = [0, 1, 2, i, i + 1]                          # the columns H_t = H_ν F_i touches (eq. 14)
+        z_hat, H_nu = measurement._observe(mu[:3], mu[i:i + 2])  # eq. 12-13
         nu = z - z_hat
-        nu[1] = wrap_angle(nu[1])
-
-        PHt = P[:n, cols] @ H_nu.T                       # Σ Hᵀ, n x 2, from five columns only
-        S = H_nu @ PHt[cols] + Q
-        S = 0.5 * (S + S.T)
-        # S = L Lᵀ, the 2x2 Cholesky factor in closed form (np.linalg's per-call overhead dominates at 2x2)
-        l00 = math.sqrt(S[0, 0]) if S[0, 0] > 0 else 0.0
-        l10 = S[1, 0] / l00 if l00 > 0 else 0.0
-        d11 = S[1, 1] - l10 * l10
-        if not (l00 > 0 and d11 > 0 and math.isfinite(d11)):
-            raise ValueError(f"innovation covariance S of marker {marker_id} is not positive definite: "
-                             f"{S.tolist()}; check Q and the noise floors")
-        l11 = math.sqrt(d11)
-        w0 = nu[0] / l00                                 # w = L⁻¹ ν by forward substitution
-        w1 = (nu[1] - l10 * w0) / l11
-        nis = float(w0 * w0 + w1 * w1)                   # νᵀ S⁻¹ ν
-        if self.gate is not None and nis > self.gate:
-            return UpdateResult(marker_id, False, False, z, z_hat, nu, S, nis)
-
-        # K = Σ Hᵀ S⁻¹ = W L⁻¹ with W = Σ Hᵀ L⁻ᵀ; then K S Kᵀ = W Wᵀ
-        W = np.empty((n, 2))
-        W[:, 0] = PHt[:, 0] / l00                        # rows of W: L⁻¹ applied to rows of Σ Hᵀ
-        W[:, 1] = (PHt[:, 1] - l10 * W[:, 0]) / l11
-        K = np.empty((n, 2))
-        K[:, 1] = W[:, 1] / l11                          # K = W L⁻¹: back substitution
-        K[:, 0] = (W[:, 0] - l10 * K[:, 1]) / l00
-        mu[:n] += K @ nu
-        mu[2] = wrap_angle(mu[2])
+        nu[1] = wrap_angle(float(nu[1]))
+        with np.errstate(over="ignore", invalid="ignore"):
+            PHt = P[:n, cols] @ H_nu.T                      # Σ H_tᵀ (n x 2)
+            S = H_nu @ PHt[cols] + Q                        # S = H_t Σ H_tᵀ + Q
+            S = 0.5 * (S + S.T)
+            L = numerics.cholesky_2x2(S, f"innovation covariance S of marker {marker_id}")  # S = L Lᵀ
+            w = numerics.whiten(L, nu)                      # νᵀ S⁻¹ ν = wᵀ w
+            nis = float(w @ w)
+            if self.gate is not None and nis > self.gate:
+                return UpdateResult(marker_id=marker_id, new_landmark=False, accepted=False, z=z,
+                                    z_hat=z_hat, innovation=nu, S=S, nis=nis)
+            W = numerics.whiten(L, PHt)                     # W = Σ H_tᵀ L⁻ᵀ, so K S Kᵀ = W Wᵀ
+            K = numerics.unwhiten_gain(L, W)                # K = Σ H_tᵀ S⁻¹ (eq. 15)
+            new_mu = mu[:n] + K @ nu                        # μ + K ν (eq. 15)
+        # W Wᵀ = K S Kᵀ ≤ Σ, so finite W and K mean Σ − W Wᵀ cannot overflow
+        if not _finite(new_mu, K):
+            raise ValueError(f"the update with marker {marker_id} (r={z[0]!r}, phi={z[1]!r}) gives a "
+                             "non-finite state: the observation or Q is too extreme")
+        new_mu[2] = wrap_angle(float(new_mu[2]))
         if self.joseph:
-            self._joseph(P[:n, :n], self._joseph_scratch(n), K, H_nu, cols, Q)
+            out = self._joseph_scratch(n)
+            numerics.joseph_update(P[:n, :n], K, H_nu, cols, Q, out)
+            if not _finite(out):
+                raise ValueError(f"the Joseph-form update with marker {marker_id} gives a non-finite Σ")
+            P[:n, :n] = out
         else:
-            self._subtract_rank2(P, W, n)                # Σ ← Σ - K S Kᵀ = Σ - W Wᵀ
-        return UpdateResult(marker_id, False, True, z, z_hat, nu, S, nis)
-
-    def _subtract_rank2(self, P, W, n) -> None:
-        """``P[:n, :n] -= W Wᵀ`` in one cache-friendly pass that keeps ``P`` exactly symmetric.
-
-        A single ``W @ W.T`` would write an n x n temporary and read it back (and a rank-2 matrix
-        product is a poor case for BLAS). Instead, blocks of rows small enough to stay in cache: for
-        rows ``s:e`` only the columns from ``s`` on are computed and subtracted, and the part below the
-        diagonal block is mirrored from the part above it — so the result is symmetric bit for bit.
-        """
-        rows = self._block_rows
-        Wt = np.ascontiguousarray(W.T)
-        buf = self._row_buffer
-        for s in range(0, n, rows):
-            e = min(n, s + rows)
-            block = P[s:e, s:n]
-            prod = buf[: e - s, : n - s]
-            np.matmul(W[s:e], Wt[:, s:n], out=prod)
-            block -= prod
-            P[e:n, s:e] = block[:, e - s:].T
+            self._downdate(P, W, n)                         # Σ ← Σ − K S Kᵀ = Σ − W Wᵀ (eq. 15)
+        mu[:n] = new_mu
+        return UpdateResult(marker_id=marker_id, new_landmark=False, accepted=True, z=z,
+                            z_hat=z_hat, innovation=nu, S=S, nis=nis)
 
     def _joseph_scratch(self, n) -> np.ndarray:
         if self._scratch is None or self._scratch.shape[0] < n:
             self._scratch = np.empty((self._cov.shape[0], self._cov.shape[0]))
         return self._scratch[:n, :n]
 
-    @staticmethod
-    def _joseph(P, tmp, K, H_nu, cols, Q) -> None:
-        """``P ← (I-KH)P(I-KH)ᵀ + KQKᵀ`` with ``H`` nonzero in ``cols`` only — O(n²), never n x n x n."""
-        HP = H_nu @ P[cols, :]                           # 2 x n  = H P
-        np.matmul(K, HP, out=tmp)
-        P -= tmp                                         # A = (I - KH) P
-        AHt = P[:, cols] @ H_nu.T                        # n x 2  = A Hᵀ
-        np.matmul(AHt - K @ Q, K.T, out=tmp)             # A Hᵀ Kᵀ - K Q Kᵀ
-        P -= tmp
-        # restore exact symmetry lost to rounding: average with the transpose in place
-        tmp[...] = P.T
-        P += tmp
-        P *= 0.5
-
     def _augment(self, marker_id: int, z: np.ndarray, Q: np.ndarray) -> None:
         """eq. 17-20: append ``m = g(ξ, z)`` with ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` and ``Σ_mx = G_p Σ_ξ,·``."""
         n = self._n
-        m, G_p, G_z = measurement.inverse_observe(self._mu[:3], z[0], z[1])
+        with np.errstate(over="ignore", invalid="ignore"):
+            m, G_p, G_z = measurement._inverse_observe(self._mu[:3], float(z[0]), float(z[1]))   # eq. 17, 19-20
+            cross = G_p @ self._cov[:3, :n]                  # Σ_mx (2 x n): correlation with everything
+            block = G_p @ self._cov[:3, :3] @ G_p.T + G_z @ Q @ G_z.T        # Σ_m (eq. 18)
+            block = 0.5 * (block + block.T)
+        if not _finite(m, cross, block):
+            raise ValueError(f"new marker {marker_id} (r={z[0]!r}, phi={z[1]!r}) gives a non-finite "
+                             "landmark or covariance: the observation or Q is too extreme")
         if n + 2 > self._mu.size:
             self._grow()
         mu, P = self._mu, self._cov
-        cross = G_p @ P[:3, :n]                          # 2 x n: the new landmark's correlation with everything
         mu[n:n + 2] = m
         P[n:n + 2, :n] = cross
         P[:n, n:n + 2] = cross.T
-        block = G_p @ P[:3, :3] @ G_p.T + G_z @ Q @ G_z.T
-        P[n:n + 2, n:n + 2] = 0.5 * (block + block.T)
+        P[n:n + 2, n:n + 2] = block
         self._slots[marker_id] = (n - POSE_DIM) // LANDMARK_DIM
         self._n = n + 2
 
@@ -354,4 +331,4 @@ class EKFSLAM:
         mu[:n] = self._mu[:n]
         P[:n, :n] = self._cov[:n, :n]
         self._mu, self._cov, self._scratch = mu, P, None
-        self._set_row_buffer(new)
+        self._downdate = numerics.SymmetricDowndate(new)

@@ -68,11 +68,10 @@ def test_ch02_passes_block_form_and_textbook(capsys):
 
 
 def test_ch02_full_matrix_helper_matches_textbook_filter():
-    f = textbook.TextbookEKFSLAM(pose=(0.1, 0.2, 0.3), wheelbase=0.3, k=0.1, k_r=0.01, k_phi=0.01)
     rng = np.random.default_rng(0)
-    f.mean = np.concatenate([f.mean, [1.0, 1.0, 2.0, -1.0]])
-    f.cov = ch02_prediction.random_state_cov(2, rng)
-    f.landmark_ids = [1, 2]
+    f = textbook.TextbookEKFSLAM.from_state([0.1, 0.2, 0.3, 1.0, 1.0, 2.0, -1.0],
+                                            ch02_prediction.random_state_cov(2, rng), [1, 2],
+                                            wheelbase=0.3, k=0.1, k_r=0.01, k_phi=0.01)
     cov0, pose0 = f.cov.copy(), f.pose
     f.predict(0.1, 0.13)
     _, G_xi, G_u = motion.odometry_step(pose0, 0.1, 0.13, 0.3)
@@ -250,3 +249,123 @@ def test_ch05_experiment_shows_an_overconfident_map():
     bad = res["no cross-covariance"]["landmark_nees"].mean()
     assert good < 4.0            # a consistent 2-dof NEES averages 2
     assert bad > 3 * good
+
+
+# ------------------------------------------------------------------ issue 13: specific mistakes, stubs, earlier exercises
+def test_ch01_G_u_lever_arm_and_G_xi_at_theta():
+    def lever_arm_doubled(pose, ds_l, ds_r, b):
+        p, Gx, Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        a = pose[2] + 0.5 * (ds_r - ds_l) / b
+        h = 0.5 * (ds_l + ds_r) / b                    # Δs/b where eq. 4 has Δs/(2b)
+        Gu = Gu.copy()
+        for j in range(2):
+            sign = np.sign(Gu[2, j])
+            Gu[0, j] = 0.5 * np.cos(a) - sign * h * np.sin(a)
+            Gu[1, j] = 0.5 * np.sin(a) + sign * h * np.cos(a)
+        return p, Gx, Gu
+    fails(ch01_motion.check_odometry_step, lever_arm_doubled, "G_u", "Δs/(2b), not Δs/b")
+
+    def G_xi_at_theta(pose, ds_l, ds_r, b):
+        p, Gx, Gu = motion.odometry_step(pose, ds_l, ds_r, b)
+        ds = 0.5 * (ds_l + ds_r)
+        Gx = Gx.copy()
+        Gx[:2, 2] = [-ds * np.sin(pose[2]), ds * np.cos(pose[2])]
+        return p, Gx, Gu
+    fails(ch01_motion.check_odometry_step, G_xi_at_theta, "G_xi", "θ column uses θ", "θ + Δθ/2")
+
+
+def test_ch04_swapped_atan2_and_bearing_row_over_sqrt_q():
+    def swapped_atan2(pose, lm):
+        z, H = measurement.observe(pose, lm)
+        d = lm - pose[:2]
+        return np.array([z[0], wrap_angle(np.arctan2(d[0], d[1]) - pose[2])]), H
+    fails(ch04_update.check_observe, swapped_atan2, "z_hat", "atan2 arguments are swapped")
+
+    def bearing_over_sqrt_q(pose, lm):
+        z, H = measurement.observe(pose, lm)
+        H = H.copy()
+        H[1] *= z[0]                                   # (…)/q → (…)/√q
+        return z, H
+    fails(ch04_update.check_observe, bearing_over_sqrt_q, "H_nu", "bearing row is divided by √q")
+
+
+def _update_with(observe, gain_right=False):
+    def ekf_update(mean, cov, index, z, Q):
+        z_hat, H_nu = observe(mean[:3], mean[index:index + 2])
+        H = H_nu @ textbook.projection_F_i(mean.size, index)
+        K = cov @ H.T @ np.linalg.inv(H @ cov @ H.T + Q)
+        nu = z - z_hat
+        nu[1] = wrap_angle(nu[1])
+        mean = mean + K @ nu
+        mean[2] = wrap_angle(mean[2])
+        I_KH = np.eye(mean.size) - K @ H
+        return mean, (cov @ I_KH if gain_right else I_KH @ cov)
+    return ekf_update
+
+
+def test_ch04_covariance_multiplied_from_the_wrong_side():
+    fails(ch04_update.check_update, _update_with(measurement.observe, gain_right=True), "Σ (I − K H)",
+          "(I − K H) Σ")
+
+
+def transposed_observe(pose, lm):
+    z, H = measurement.observe(pose, lm)
+    return z, H.T
+
+
+def stub_observe(pose, lm):
+    raise NotImplementedError("your code here")
+
+
+def test_ch04_update_names_the_earlier_exercise_that_is_wrong(capsys):
+    fails(ch04_update.check_observe, transposed_observe, "transposed")
+    msg = fails(ch04_update.check_update, _update_with(transposed_observe), "calls transposed_observe",
+                "failed its own check ('observe')", "fix that one first")
+    assert len(msg) < 600, msg                        # the arguments are described, not printed
+
+
+def test_unsolved_exercise_reports_and_returns_false(capsys):
+    assert ch04_update.check_observe(stub_observe) is False
+    out = capsys.readouterr().out
+    assert out.startswith("not solved yet — stub_observe still raises NotImplementedError"), out
+    assert "ch04_update.hint('observe')" in out
+    # an update built on the unsolved observe: still not solved, and it says which function is the stub
+    assert ch04_update.check_update(_update_with(stub_observe)) is False
+    out = capsys.readouterr().out
+    assert "ekf_update calls stub_observe, which is still a stub" in out, out
+    assert ch04_update.check_observe(measurement.observe) is True
+
+
+def test_crash_report_is_short_and_names_the_learner_line():
+    def crashes(mean, cov, index, z, Q):
+        return mean @ np.ones((mean.size + 1, 2)), cov      # shapes do not match
+    msg = fails(ch04_update.check_update, crashes, "raised ValueError", "array(", "line", "mean @ np.ones")
+    assert len(msg) < 500 and "\n" not in msg, msg
+
+
+def test_failure_renders_in_a_few_lines_for_ipython():
+    with pytest.raises(ExerciseFailed) as info:
+        ch04_update.check_observe(transposed_observe)
+    lines = info.value._render_traceback_()
+    assert len(lines) == 2 and lines[0].startswith("ExerciseFailed: H_nu"), lines
+    assert "ch04_update.hint('observe')" in lines[1]
+
+
+def test_ch05_G_z_without_r_and_asymmetric_cross_covariance():
+    def G_z_without_r(pose, r, phi):
+        m, Gp, Gz = measurement.inverse_observe(pose, r, phi)
+        return m, Gp, np.column_stack([Gz[:, 0], Gz[:, 1] / r])
+    fails(ch05_initialization.check_inverse_observe, G_z_without_r, "G_z", "misses the factor r")
+
+    def rows_only(mean, cov, r, phi, Q):
+        new_mean, out = augment_correct(mean, cov, r, phi, Q)
+        out[:mean.size, mean.size:] = 0.0
+        return new_mean, out
+    fails(ch05_initialization.check_augment, rows_only, "new rows but not in the new columns", "Σ_xm = Σ_mxᵀ")
+
+    def half_transposed(mean, cov, r, phi, Q):               # the upper side written with a different block
+        new_mean, out = augment_correct(mean, cov, r, phi, Q)
+        n = mean.size
+        out[:n, n:] = out[:n, n:] * 1.5
+        return new_mean, out
+    fails(ch05_initialization.check_augment, half_transposed, "not symmetric", "differs from its mirror")

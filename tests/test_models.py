@@ -44,10 +44,34 @@ def test_odometry_jacobian_G_xi(pose, ds_l, ds_r):
 
 
 @pytest.mark.parametrize("pose, ds_l, ds_r", MOTION_POINTS)
-def test_odometry_jacobian_G_u_columns_are_right_then_left(pose, ds_l, ds_r):
+def test_odometry_jacobian_G_u_columns_are_left_then_right(pose, ds_l, ds_r):
     _, _, G_u = motion.odometry_step(pose, ds_l, ds_r, B)
-    f = lambda u: motion.odometry_step(pose, u[1], u[0], B)[0]      # u = [Δs_r, Δs_l] (eq. 4)
-    assert_jacobian(f, G_u, [ds_r, ds_l], "G_u (eq. 4)", tol=1e-7, angle_outputs=[2])
+    f = lambda u: motion.odometry_step(pose, u[0], u[1], B)[0]      # u = [Δs_l, Δs_r]
+    assert_jacobian(f, G_u, [ds_l, ds_r], "G_u (eq. 4)", tol=1e-7, angle_outputs=[2])
+
+
+@pytest.mark.parametrize("pose, ds_l, ds_r", MOTION_POINTS)
+def test_batch_odometry_equals_the_scalar_model(pose, ds_l, ds_r):
+    batch = motion.odometry_step_batch(np.array([pose, pose]), np.array([ds_l, ds_r]), np.array([ds_r, ds_l]), B)
+    np.testing.assert_allclose(batch[0], motion.odometry_step(pose, ds_l, ds_r, B)[0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(batch[1], motion.odometry_step(pose, ds_r, ds_l, B)[0], rtol=0, atol=1e-14)
+
+
+def test_batch_observation_and_noise_equal_the_scalar_models():
+    poses = np.array([p for p, _ in OBSERVE_POINTS])
+    lms = np.array([m for _, m in OBSERVE_POINTS])
+    r, phi = measurement.observe_batch(poses, lms)                 # every pose against every landmark
+    s_r, s_phi = measurement.noise_std_batch(r, phi, 0.02, 0.05, 0.01, 0.02)
+    for a, pose in enumerate(poses):
+        for b, lm in enumerate(lms):
+            if np.hypot(*(lm - pose[:2])) < 1e-6:
+                continue
+            z, _ = measurement.observe(pose, lm)
+            np.testing.assert_allclose([r[a, b], phi[a, b]], z, rtol=0, atol=1e-12)
+            Q = measurement.measurement_noise(z[0], z[1], 0.02, 0.05, 0.01, 0.02)
+            np.testing.assert_allclose([s_r[a, b] ** 2, s_phi[a, b] ** 2], np.diag(Q), rtol=1e-12)
+    # a bearing given with an extra turn has the noise of its wrapped value, in both forms
+    np.testing.assert_allclose(measurement.noise_std_batch(1.0, -0.3 + 2 * np.pi, 0.0, 0.05, 0.0, 0.0)[1], 0.015)
 
 
 @pytest.mark.parametrize("pose, landmark", OBSERVE_POINTS)
@@ -82,8 +106,8 @@ def test_checker_catches_classic_mistakes(mistake):
         wrong = G_xi.copy()
         wrong[0, 2] *= -1
         f, x0 = (lambda p: motion.odometry_step(p, ds_l, ds_r, B)[0]), pose
-    else:  # columns [Δs_l, Δs_r] instead of [Δs_r, Δs_l]
-        wrong, f, x0 = G_u[:, ::-1], (lambda u: motion.odometry_step(pose, u[1], u[0], B)[0]), [ds_r, ds_l]
+    else:  # the article's column order [Δs_r, Δs_l] where u = [Δs_l, Δs_r]
+        wrong, f, x0 = G_u[:, ::-1], (lambda u: motion.odometry_step(pose, u[0], u[1], B)[0]), [ds_l, ds_r]
     with pytest.raises(AssertionError, match=r"entry \[\d, \d\]"):
         assert_jacobian(f, wrong, x0, "wrong", tol=1e-7, angle_outputs=[2])
 
@@ -114,7 +138,7 @@ def test_wheel_displacements_and_control_covariance():
     ds_l, ds_r = motion.wheel_displacements(100, 120, 1e-3, 2e-3)
     assert (ds_l, ds_r) == (0.1, 0.24)
     S = motion.control_covariance(ds_l=0.1, ds_r=0.24, k=0.1)
-    np.testing.assert_allclose(S, np.diag([0.024 ** 2, 0.01 ** 2]))   # ordered [Δs_r, Δs_l]
+    np.testing.assert_allclose(S, np.diag([0.01 ** 2, 0.024 ** 2]))   # ordered u = [Δs_l, Δs_r]
     arr_l, arr_r = motion.wheel_displacements(np.array([1, 2]), np.array([3, 4]), 0.5, 0.25)
     np.testing.assert_allclose(arr_l, [0.5, 1.0])
     np.testing.assert_allclose(arr_r, [0.75, 1.0])
@@ -140,6 +164,8 @@ def test_measurement_noise_is_eq10_without_floors_and_floored_otherwise():
     np.testing.assert_allclose(Qf, np.diag([0.05 ** 2, 0.01 ** 2]))
     Qn = measurement.measurement_noise(2.0, -0.3, 0.01, 0.05)            # |φ|: symmetric
     np.testing.assert_allclose(Qn, Q)
+    Qw = measurement.measurement_noise(2.0, -0.3 + 2 * np.pi, 0.01, 0.05)  # φ wrapped before eq. 10
+    np.testing.assert_allclose(Qw, Q, rtol=1e-12)
 
 
 def test_range_bearing_eq9():
@@ -160,7 +186,12 @@ def test_range_bearing_eq9():
     (lambda: motion.control_covariance(0.1, 0.1, -1.0), ValueError, "k"),
     (lambda: motion.wheel_displacements(1, np.nan, 1e-3, 1e-3), ValueError, "finite"),
     (lambda: motion.wheel_displacements([1, 2], [1], 1e-3, 1e-3), ValueError, "shape"),
-    (lambda: motion.wheel_displacements(1, 1, 0.0, 1e-3), ValueError, "k_l"),
+    (lambda: motion.wheel_displacements(1, 1, 0.0, 1e-3), ValueError, "metres_per_tick_l"),
+    (lambda: motion.wheel_displacements(1, 1, 1e-3, -1.0), ValueError, "metres_per_tick_r"),
+    (lambda: motion.odometry_step((0, 0, True), 0.1, 0.1, B), TypeError, "pose"),
+    (lambda: motion.odometry_step((0, 0, 1j), 0.1, 0.1, B), TypeError, "pose"),
+    (lambda: motion.odometry_step(("0", 0, 0), 0.1, 0.1, B), TypeError, "pose"),
+    (lambda: motion.odometry_step(np.array(["0", "0", "0"]), 0.1, 0.1, B), TypeError, "pose"),
     (lambda: measurement.observe((0, 0, 0), (0, 0)), ValueError, "range is zero"),
     (lambda: measurement.observe((0, 0, 0), (1, 2, 3)), ValueError, "landmark"),
     (lambda: measurement.inverse_observe((0, 0, 0), 0.0, 0.1), ValueError, "r must be > 0"),

@@ -51,11 +51,11 @@ def test_efficient_filter_equals_textbook_equations_500_steps_25_landmarks():
     np.testing.assert_allclose(fast.cov, book.cov, rtol=0, atol=1e-9)
     # the per-update records agree too
     for a, b in zip(fast_res, book_res):
-        assert a.new_landmark == b["new_landmark"]
+        assert a.new_landmark == b.new_landmark
         if not a.new_landmark:
-            np.testing.assert_allclose(a.innovation, b["innovation"], atol=1e-9)
-            np.testing.assert_allclose(a.S, b["S"], atol=1e-9)
-            assert a.nis == pytest.approx(b["nis"], rel=1e-7, abs=1e-9)
+            np.testing.assert_allclose(a.innovation, b.innovation, atol=1e-9)
+            np.testing.assert_allclose(a.S, b.S, atol=1e-9)
+            assert a.nis == pytest.approx(b.nis, rel=1e-7, abs=1e-9)
 
 
 def test_joseph_form_equals_standard_form():

@@ -76,8 +76,9 @@ def check_odometry_step(func) -> None:
                  (Gxi_at_theta, "G_ξ's θ column uses θ; eq. 1 moves along θ + Δθ/2, so its derivative is "
                                 "(−Δs sin(θ + Δθ/2), Δs cos(θ + Δθ/2), 1)")])
         compare(out[2], exp_Gu, "G_u = ∂ξ'/∂u (eq. 4)", inputs,
-                [(exp_Gu[:, ::-1], "the columns are swapped: u = [Δs_r, Δs_l], right wheel first (eq. 4)"),
-                 (exp_Gu.T, "G_u is transposed: it is 3×2, rows (x, y, θ), columns (Δs_r, Δs_l)"),
+                [(exp_Gu[:, ::-1], "the columns are swapped: u = [Δs_l, Δs_r], left wheel first (the article prints "
+                                   "eq. 4 right wheel first)"),
+                 (exp_Gu.T, "G_u is transposed: it is 3×2, rows (x, y, θ), columns (Δs_l, Δs_r)"),
                  (-exp_Gu, "G_u has the wrong sign"),
                  (_G_u_half_missing(pose, ds_l, ds_r, b, exp_Gu),
                   "the lever arm is Δs/(2b), not Δs/b: eq. 1 moves along θ + Δθ/2, and "
@@ -87,7 +88,7 @@ def check_odometry_step(func) -> None:
 
 @exercise("wheel_displacements")
 def check_wheel_displacements(func) -> None:
-    """Check ``func(delta_ticks_l, delta_ticks_r, k_l, k_r) -> (ds_l, ds_r)``: ``Δs = k · Δe``."""
+    """Check ``func(delta_ticks_l, delta_ticks_r, metres_per_tick_l, metres_per_tick_r) -> (ds_l, ds_r)``."""
     rng = np.random.default_rng(7)
     for _ in range(5):
         e_l, e_r = (int(v) for v in rng.integers(-400, 400, 2))
