@@ -319,7 +319,7 @@ def stub_observe(pose, lm):
 
 def test_ch04_update_names_the_earlier_exercise_that_is_wrong(capsys):
     fails(ch04_update.check_observe, transposed_observe, "transposed")
-    msg = fails(ch04_update.check_update, _update_with(transposed_observe), "calls transposed_observe",
+    msg = fails(ch04_update.check_update, _update_with(transposed_observe), "calls observe (transposed_observe)",
                 "failed its own check ('observe')", "fix that one first")
     assert len(msg) < 600, msg                        # the arguments are described, not printed
 

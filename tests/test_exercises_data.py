@@ -208,3 +208,9 @@ def test_ch06_landmark_rmse_mistakes():
         e = np.array([est[i] - truth[i] for i in est])
         return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
     fails(ch06_full_slam.check_landmark_rmse, keyerror, "KeyError")
+
+
+def test_ch06_swapped_wheels_are_named():
+    def swapped(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations):
+        return make_loop()(slam, encoder_t, ds_r, ds_l, frame_t, frame_observations)
+    fails(ch06_full_slam.check_slam_loop, swapped, "wheels are swapped", "(ds_l, ds_r)")

@@ -109,7 +109,7 @@ _outcomes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _called_functions(func):
-    """The learner functions ``func`` calls by global name (and that an earlier check has seen)."""
+    """The learner functions ``func`` calls by name (global or closure) that an earlier check has seen."""
     code = getattr(func, "__code__", None)
     glb = getattr(func, "__globals__", {})
     if code is None:
@@ -119,9 +119,16 @@ def _called_functions(func):
         c = stack.pop()
         names.update(c.co_names)
         stack.extend(k for k in c.co_consts if hasattr(k, "co_names"))
+    scope = dict(glb)
+    for n, cell in zip(code.co_freevars, getattr(func, "__closure__", None) or (), strict=True):
+        try:                                       # functions the learner's code reaches through a closure
+            scope[n] = cell.cell_contents
+        except ValueError:                         # an empty cell
+            pass
+    names.update(code.co_freevars)
     found = []
     for n in sorted(names):
-        g = glb.get(n)
+        g = scope.get(n)
         if g is not None and g is not func and not isinstance(g, type):
             try:
                 if g in _outcomes:
@@ -135,6 +142,8 @@ def _earlier_problem(func) -> str | None:
     """Say which earlier exercise ``func`` relies on that did not pass, if any."""
     for n, g in _called_functions(func):
         exercise, ok = _outcomes[g]
+        own = getattr(g, "__name__", n)
+        n = n if own == n else f"{n} ({own})"
         if ok is False:
             return f"{_name_of(func)} calls {n}, which failed its own check ({exercise!r}): fix that one first"
         if ok is None:
@@ -192,7 +201,9 @@ def _remember(func, name, ok) -> None:
 def describe(value) -> str:
     """A short description of an argument: type and shape, never thousands of characters of values."""
     if isinstance(value, np.ndarray):
-        return f"array{value.shape}" if value.size > 6 else np.array2string(value, precision=4, separator=", ")
+        if value.ndim == 1 and value.size <= 4:
+            return "[" + ", ".join(f"{float(v):.4g}" for v in value) + "]"
+        return f"array{value.shape}"
     if isinstance(value, (bool, int, float, np.floating, np.integer)):
         return f"{value:.6g}" if isinstance(value, (float, np.floating)) else repr(value)
     if isinstance(value, (list, tuple, dict)):
