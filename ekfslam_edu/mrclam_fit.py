@@ -1,0 +1,232 @@
+"""Fit the filter's noise to one MR.CLAM robot against Vicon: odometry ``k`` and measurement noise (eq. 10).
+
+``python -m ekfslam_edu fit-noise DIR --robot N [--out PATH]`` prints the fit and writes the
+recommended configuration (JSON, atomically) that ``run`` uses by default for MR.CLAM folders.
+
+**Odometry ``k``** (``Σ_u = diag((kΔs_r)², (kΔs_l)²)`` per step, eq. 6). Over a window ``[t_a, t_b]``
+Vicon gives the true relative motion; inverting eq. 1 for one arc (``Δθ`` from the headings, the
+travelled arc from the chord ``Δs = f / sinc(Δθ/2)`` with ``f`` the chord along the mid heading) gives
+the true wheel displacements ``Δs_l,r = Δs ∓ bΔθ/2``. Under the model the commanded sums differ from
+them by zero-mean Gaussians of variance ``k² Σ_i Δs_i²`` (independent steps), so the maximum-likelihood
+``k`` is closed form: ``k² = mean(ε² / Σ_i Δs_i²)`` over windows and wheels. Windows in which a wheel
+was commanded not to move cannot be explained by a proportional model at all; they are left out and
+counted. The window is the median time between the robot's landmark measurements: the horizon over
+which the filter leans on odometry alone. Commanded odometry's errors are correlated in time, so the
+fitted ``k`` grows with the window (:func:`k_versus_window` shows it) — the independent-step model is
+an approximation the window choice makes explicit.
+
+**Measurement noise.** Residuals ``z − h(ξ_Vicon, m_Vicon)`` of every landmark measurement. For range
+and bearing separately, ``σ = max(k x, σ_min)`` (eq. 10 with its floor, ``x = r`` or ``|φ|``) is fitted
+by maximum likelihood, and so is the constant model ``σ = σ_min``; outliers (``|e| > 4σ``, iterated)
+are left out of both fits and counted. The model with the lower AIC on the same residuals is kept.
+A χ² gate at 0.999 is recommended when the outlier fraction is far above the Gaussian ``6e-5``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize
+
+from ekfslam_edu import atomic, mrclam
+from ekfslam_edu._cli import Parser, positive_float, positive_int, run_command
+from ekfslam_edu.geometry import wrap_angle
+
+OUTLIER_Z = 4.0                  # |e|/σ beyond this is an outlier (Gaussian probability 6e-5)
+GATE_PROBABILITY = 0.999
+
+
+# ------------------------------------------------------------------ odometry
+def wheel_errors(robot: mrclam.MrclamRobot, window: float, stream=None):
+    """Per window: (true − commanded) displacement of each wheel and the model's ``Σ Δs_i²``.
+
+    Returns ``(eps, var1, n_static)`` with ``eps`` and ``var1`` of shape ``(W, 2)`` (left, right) for
+    the windows where both wheels were commanded to move, and the number of windows left out.
+    """
+    s = robot.events() if stream is None else stream
+    b = robot.wheelbase
+    cum = [np.concatenate([[0.0], np.cumsum(d)]) for d in (s.ds_l, s.ds_r)]
+    sq = [np.concatenate([[0.0], np.cumsum(d * d)]) for d in (s.ds_l, s.ds_r)]
+    starts = np.arange(s.t[0], s.t[-1] - window, window)
+    ia = np.searchsorted(s.t, starts)
+    ib = np.minimum(np.searchsorted(s.t, starts + window), s.t.size - 1)
+    good = (ib > ia) & robot.truth_valid(s.t[ia]) & robot.truth_valid(s.t[ib])
+    ia, ib = ia[good], ib[good]
+    A, B = robot.truth_at(s.t[ia]), robot.truth_at(s.t[ib])
+    dth = wrap_angle(B[:, 2] - A[:, 2])
+    mid = A[:, 2] + dth / 2
+    chord = (B[:, 0] - A[:, 0]) * np.cos(mid) + (B[:, 1] - A[:, 1]) * np.sin(mid)
+    arc = chord / np.sinc(dth / (2 * np.pi))           # np.sinc(x) = sin(πx)/(πx)
+    true = np.column_stack([arc - b * dth / 2, arc + b * dth / 2])
+    cmd = np.column_stack([cum[0][ib] - cum[0][ia], cum[1][ib] - cum[1][ia]])
+    var1 = np.column_stack([sq[0][ib] - sq[0][ia], sq[1][ib] - sq[1][ia]])
+    moving = np.all(var1 > 1e-10, axis=1)
+    return (true - cmd)[moving], var1[moving], int((~moving).sum())
+
+
+def fit_odometry_k(robot: mrclam.MrclamRobot, window: float, stream=None) -> dict:
+    """Maximum-likelihood ``k`` over windows of ``window`` seconds (closed form, see module docstring)."""
+    eps, var1, n_static = wheel_errors(robot, window, stream)
+    if eps.shape[0] < 10:
+        raise ValueError(f"{robot.name}: only {eps.shape[0]} windows of {window} s with motion; cannot fit k")
+    k2 = float(np.mean(eps ** 2 / var1))
+    return {"k": math.sqrt(k2), "window_s": float(window), "windows": int(eps.shape[0]), "windows_static": n_static}
+
+
+def k_versus_window(robot, windows=(0.25, 0.5, 1.0, 2.0, 4.0)) -> dict:
+    """Fitted ``k`` for several windows: it grows with the window when odometry errors are correlated."""
+    s = robot.events()
+    return {float(w): fit_odometry_k(robot, w, s)["k"] for w in windows}
+
+
+def measurement_interval(robot: mrclam.MrclamRobot) -> float:
+    """Median time between the robot's successive landmark measurement times [s]."""
+    t = np.unique(robot.meas_t)
+    if t.size < 2:
+        raise ValueError(f"{robot.name}: fewer than 2 measurement times")
+    return float(np.median(np.diff(t)))
+
+
+# ------------------------------------------------------------------ measurements
+def measurement_residuals(robot: mrclam.MrclamRobot) -> dict:
+    """Measured ``(r, φ)``, and their errors against Vicon (robot pose interpolated, landmark surveyed)."""
+    P = robot.truth_at(robot.meas_t)
+    L = np.array([robot.landmarks[s] for s in robot.meas_subject]).reshape(-1, 2)
+    d = L - P[:, :2]
+    r_true = np.hypot(d[:, 0], d[:, 1])
+    phi_true = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - P[:, 2])
+    ok = robot.truth_valid(robot.meas_t)
+    return {"r": robot.meas_r[ok], "phi": robot.meas_phi[ok],
+            "e_r": (robot.meas_r - r_true)[ok], "e_phi": wrap_angle(robot.meas_phi - phi_true)[ok]}
+
+
+def _nll(sigma, e) -> float:
+    return float(np.sum(np.log(sigma) + 0.5 * (e / sigma) ** 2) + 0.5 * e.size * math.log(2 * math.pi))
+
+
+def fit_scale_model(x, e, outlier_z: float = OUTLIER_Z, constant: bool = False) -> dict:
+    """ML fit of ``σ = max(k x, σ_min)`` (``constant``: ``σ = σ_min``) to residuals ``e``, outliers trimmed.
+
+    Returns ``k``, ``sigma_min``, the negative log-likelihood on the inliers, the inlier mask and the
+    outlier fraction. Trimming iterates: fit on the inliers, re-flag ``|e| > outlier_z σ`` on all.
+    """
+    x, e = np.abs(np.asarray(x, dtype=float)), np.asarray(e, dtype=float)
+    if x.shape != e.shape or e.size < 10:
+        raise ValueError(f"fit_scale_model needs ≥ 10 paired residuals, got shapes {x.shape}, {e.shape}")
+    inl = np.ones(e.size, dtype=bool)
+    params = (0.0, float(np.std(e)))
+    for _ in range(50):
+        xi, ei = x[inl], e[inl]
+        f0 = float(np.sqrt(np.mean(ei ** 2)))
+        if constant:
+            params = (0.0, f0)                          # the ML constant σ is the RMS
+        else:
+            k0 = float(np.sqrt(np.mean((ei / np.maximum(xi, 1e-6)) ** 2)))
+
+            def cost(p, xi=xi, ei=ei):
+                return _nll(np.maximum(math.exp(p[0]) * xi, math.exp(p[1])), ei)
+            best = min((optimize.minimize(cost, np.log([k0 * a, f0 * c]), method="Nelder-Mead",
+                                          options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
+                        for a, c in ((1, 0.5), (0.3, 1.0), (0.1, 0.3))), key=lambda r: r.fun)
+            params = (math.exp(best.x[0]), math.exp(best.x[1]))
+        sigma = np.maximum(params[0] * x, params[1])
+        new = np.abs(e) <= outlier_z * sigma
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    sigma = np.maximum(params[0] * x, params[1])
+    return {"k": params[0], "sigma_min": params[1], "nll": _nll(sigma[inl], e[inl]), "inliers": inl,
+            "outlier_fraction": float(1 - inl.mean()), "bias": float(np.mean(e[inl]))}
+
+
+def choose_model(x, e) -> dict:
+    """Eq. 10 with a floor vs a constant σ: each fitted, compared by AIC on the eq.-10 fit's inliers."""
+    full = fit_scale_model(x, e)
+    const = fit_scale_model(x, e, constant=True)
+    inl = full["inliers"] & const["inliers"]
+    x, e = np.abs(np.asarray(x, float)), np.asarray(e, float)
+    aic_full = 2 * 2 + 2 * _nll(np.maximum(full["k"] * x, full["sigma_min"])[inl], e[inl])
+    aic_const = 2 * 1 + 2 * _nll(np.full(inl.sum(), const["sigma_min"]), e[inl])
+    pick = full if aic_full <= aic_const else const
+    return {"model": "eq10_floor" if pick is full else "constant", "k": pick["k"], "sigma_min": pick["sigma_min"],
+            "outlier_fraction": pick["outlier_fraction"], "bias": pick["bias"],
+            "aic_eq10_floor": aic_full, "aic_constant": aic_const,
+            "eq10_floor": {"k": full["k"], "sigma_min": full["sigma_min"]}, "constant_sigma": const["sigma_min"]}
+
+
+# ------------------------------------------------------------------ the whole fit
+def fit_noise(robot: mrclam.MrclamRobot, window=None) -> dict:
+    """Fit ``k``, the range and the bearing noise of one robot against Vicon; the recommended configuration.
+
+    ``window`` defaults to :func:`measurement_interval`. Returns a JSON-ready dict with ``recommended``
+    (the filter's keyword arguments and ``gate_probability``) and the evidence behind it.
+    """
+    w = measurement_interval(robot) if window is None else float(window)
+    odo = fit_odometry_k(robot, w)
+    res = measurement_residuals(robot)
+    rng = choose_model(res["r"], res["e_r"])
+    brg = choose_model(res["phi"], res["e_phi"])
+    outliers = max(rng["outlier_fraction"], brg["outlier_fraction"])
+    gate = GATE_PROBABILITY if outliers > 10 * 6.3e-5 else None
+    return {
+        "recommended": {"k": odo["k"], "k_r": rng["k"], "k_phi": brg["k"], "sigma_r_min": rng["sigma_min"],
+                        "sigma_phi_min": brg["sigma_min"], "gate_probability": gate},
+        "fitted_on": {"dataset": robot.folder.name, "robot": robot.robot, "measurements": int(res["r"].size)},
+        "odometry": odo,
+        "range": rng,
+        "bearing": brg,
+        "method": ("k: ML of Vicon wheel-displacement increments over windows of the median measurement "
+                   "interval under Σ_u = diag((kΔs_r)², (kΔs_l)²); range/bearing: ML of σ = max(k x, σ_min) "
+                   "vs constant σ (AIC), outliers |e| > 4σ trimmed; χ² gate 0.999 when outliers exceed "
+                   "10x the Gaussian rate"),
+        "command": f"python -m ekfslam_edu fit-noise DIR --robot {robot.robot}",
+    }
+
+
+def format_fit(fit: dict) -> str:
+    rec, o, r, b = fit["recommended"], fit["odometry"], fit["range"], fit["bearing"]
+    return "\n".join([
+        f"fitted on:  {fit['fitted_on']['dataset']} robot {fit['fitted_on']['robot']}, "
+        f"{fit['fitted_on']['measurements']} landmark measurements",
+        f"odometry:   k = {o['k']:.3f} (windows of {o['window_s']:.3f} s, {o['windows']} used, "
+        f"{o['windows_static']} with a wheel commanded still left out)",
+        f"range:      {r['model']}: k_r = {r['k']:.4f}, σ_r,min = {r['sigma_min']:.4f} m "
+        f"(AIC eq.10+floor {r['aic_eq10_floor']:.0f}, constant {r['aic_constant']:.0f}); "
+        f"outliers {100 * r['outlier_fraction']:.2f}%, bias {100 * r['bias']:.1f} cm",
+        f"bearing:    {b['model']}: k_φ = {b['k']:.4f}, σ_φ,min = {b['sigma_min']:.4f} rad "
+        f"(AIC eq.10+floor {b['aic_eq10_floor']:.0f}, constant {b['aic_constant']:.0f}); "
+        f"outliers {100 * b['outlier_fraction']:.2f}%, bias {b['bias']:.4f} rad",
+        f"gate:       {'none' if rec['gate_probability'] is None else 'χ²(2) ' + str(rec['gate_probability'])}",
+    ])
+
+
+def _main(argv) -> int:
+    p = Parser(prog="python -m ekfslam_edu fit-noise",
+               description="Fit odometry k and the measurement noise of one MR.CLAM robot against Vicon; "
+                           "print the fit and optionally write it as the recommended noise (JSON).")
+    p.add_argument("path", help="MR.CLAM dataset folder")
+    p.add_argument("--robot", type=positive_int, default=1)
+    p.add_argument("--window", type=positive_float, default=None,
+                   help="odometry window [s] (default: the median interval between measurements)")
+    p.add_argument("--out", default=None, metavar="PATH", help="write the fit here (JSON, e.g. noise.json)")
+    a = p.parse_args(argv)
+    if a.out is not None:
+        out = Path(a.out)
+        if out.is_dir() or out.name == "":
+            raise ValueError(f"--out: {a.out} is a directory, expected a file name")
+        atomic.writable_dir(out.parent, "--out")
+    fit = fit_noise(mrclam.load_robot(a.path, a.robot), window=a.window)
+    if a.out is not None:
+        atomic.write_text(a.out, json.dumps(fit, indent=2) + "\n")
+    print(format_fit(fit))
+    if a.out is not None:
+        print(f"written:    {a.out}")
+    return 0
+
+
+def cli(argv=None) -> int:
+    """``fit-noise``: every failure is one ``error: ...`` line and exit status 2."""
+    return run_command(_main, argv)

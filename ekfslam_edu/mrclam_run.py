@@ -1,0 +1,337 @@
+"""EKF-SLAM on an MR.CLAM robot: the run loop, its summary against Vicon, the figure and the command.
+
+``python -m ekfslam_edu run DIR --robot N [--json PATH]`` dispatches here when ``DIR`` is an MR.CLAM
+folder (:func:`ekfslam_edu.mrclam.detect_layout`).
+
+How the run is set up, and why:
+
+- The filter starts at the **Vicon pose at the start of the span** (the first time where both
+  odometry and Vicon exist) with zero covariance, so its map frame is the Vicon frame up to the drift
+  the filter makes later. Dead reckoning starts there too.
+- It consumes :meth:`MrclamRobot.events` in order: each step predicts with the commanded wheel
+  displacements (eq. 1, 5-8); each measurement of a landmark subject updates (eq. 14-15) or
+  augments (eq. 17-20) the state, with the noise of ``data/mrclam6/noise.json`` by default (fitted by
+  :mod:`ekfslam_edu.mrclam_fit` on one robot) and its χ² gate.
+- Compared with Vicon **as estimated** (no alignment) and **aligned**: the map frame's gauge is free,
+  so ``*_aligned_m`` numbers first apply one least-squares rigid 2-D transform
+  (:func:`metrics.rigid_alignment_2d`): the one that best maps the estimated landmarks onto the true
+  ones. The same transform (one gauge for the whole estimate) is applied to the SLAM trajectory for
+  ``pose_rmse_aligned_m``. Dead reckoning has no map; ``dead_reckoning_rmse_aligned_m`` aligns its
+  trajectory onto Vicon directly (the most favourable transform for it). Samples inside a Vicon gap
+  longer than ``mrclam.TRUTH_GAP`` are left out of every pose number.
+
+Summary keys (also what ``--json`` writes): ``markers_mapped``, ``markers_total``, ``landmark_rmse_m``,
+``landmark_rmse_aligned_m``, ``landmark_max_error_aligned_m``, ``pose_rmse_m``, ``pose_rmse_aligned_m``,
+``heading_rmse_rad``, ``dead_reckoning_rmse_m``, ``dead_reckoning_rmse_aligned_m``, ``observations``
+(landmark measurements used, new landmarks included), ``rejected`` (by the gate), ``rejected_fraction``
+(of the re-observations), ``nis_mean`` (accepted re-observations; 2 when consistent),
+``pose_nees_mean`` (3 dof; 3 when consistent), ``seconds`` (wall time of the filter), and what the data
+needed: ``dropped`` (measurements of robots, unknown barcodes, outside the span), ``odometry_gaps``,
+``noise`` (the parameters used), ``robot``, ``dataset``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ekfslam_edu import atomic, metrics, mrclam
+from ekfslam_edu._cli import Parser, positive_int, run_command
+from ekfslam_edu.motion import dead_reckoning
+from ekfslam_edu.slam import EKFSLAM
+
+DEFAULT_NOISE_FILE = mrclam.DEFAULT_DATASET / "noise.json"
+NOISE_KEYS = ("k", "k_r", "k_phi", "sigma_r_min", "sigma_phi_min")
+# the issue's untuned reference: k = 0.5, constant σ_r = 0.15 m and σ_φ = 0.05 rad, no gate
+UNTUNED_NOISE = {"k": 0.5, "k_r": 0.0, "k_phi": 0.0, "sigma_r_min": 0.15, "sigma_phi_min": 0.05,
+                 "gate_probability": None}
+
+
+def load_noise(path=None) -> dict:
+    """The recommended filter noise (and gate) from a ``noise.json`` written by ``fit-noise``."""
+    path = Path(DEFAULT_NOISE_FILE if path is None else path)
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: file is missing") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    rec = d.get("recommended") if isinstance(d, dict) else None
+    if not isinstance(rec, dict):
+        raise ValueError(f"{path}: missing object 'recommended' with keys {list(NOISE_KEYS)}")
+    out = {}
+    for key in NOISE_KEYS:
+        v = rec.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ValueError(f"{path}: recommended {key!r} must be a finite number ≥ 0, got {v!r}")
+        out[key] = float(v)
+    g = rec.get("gate_probability")
+    if g is not None and (isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g < 1):
+        raise ValueError(f"{path}: recommended 'gate_probability' must be null or in (0, 1), got {g!r}")
+    out["gate_probability"] = None if g is None else float(g)
+    return out
+
+
+@dataclass
+class MrclamResult:
+    """One filter run over an :class:`mrclam.EventStream` (arrays indexed like ``stream.t``)."""
+
+    robot: mrclam.MrclamRobot
+    stream: mrclam.EventStream
+    poses: np.ndarray                 # (K+1, 3) filtered pose at each grid time (after its observations)
+    pose_covs: np.ndarray             # (K+1, 3, 3)
+    dead_reckoning: np.ndarray        # (K+1, 3)
+    truth: np.ndarray                 # (K+1, 3) Vicon, interpolated
+    truth_ok: np.ndarray              # (K+1,) outside long Vicon gaps
+    updates: list = field(default_factory=list)   # UpdateResult per observation, in order
+    slam: EKFSLAM | None = None
+    noise: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.stream.t
+
+
+def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: bool = False) -> MrclamResult:
+    """EKF-SLAM over one MR.CLAM robot.
+
+    Parameters
+    ----------
+    robot : :class:`mrclam.MrclamRobot`
+    noise : dict, optional
+        ``k, k_r, k_phi, sigma_r_min, sigma_phi_min`` and ``gate_probability`` (``None``: no gate);
+        default :func:`load_noise` (the bundled recommendation).
+    stream : :class:`mrclam.EventStream`, optional
+        Default ``robot.events()`` (the whole span); pass ``robot.events(...).subsample(n)`` for a quick run.
+    progress : bool
+        Show a tqdm progress bar.
+    """
+    from tqdm.auto import tqdm
+
+    noise = dict(load_noise() if noise is None else noise)
+    missing = [k for k in NOISE_KEYS if k not in noise]
+    if missing:
+        raise ValueError(f"noise: missing keys {missing}")
+    stream = robot.events() if stream is None else stream
+    t_start = time.perf_counter()
+    start = robot.truth_at(stream.t[0])
+    slam = EKFSLAM(pose=start, wheelbase=robot.wheelbase, gate_probability=noise.get("gate_probability"),
+                   **{k: noise[k] for k in NOISE_KEYS})
+    n = stream.t.size
+    poses = np.empty((n, 3))
+    covs = np.empty((n, 3, 3))
+    updates = []
+    obs_step = stream.obs_step
+    j = 0                                               # next observation
+    n_obs = obs_step.size
+    subj, rr, ph = stream.obs_subject.tolist(), stream.obs_r.tolist(), stream.obs_phi.tolist()
+    ds_l, ds_r = stream.ds_l.tolist(), stream.ds_r.tolist()
+    bar = tqdm(total=n, desc=f"ekf-slam {robot.name}", unit="step", disable=not progress, mininterval=0.5)
+    for i in range(n):
+        if i > 0:
+            slam.predict(ds_l[i - 1], ds_r[i - 1])
+        while j < n_obs and obs_step[j] == i:
+            updates.append(slam.update(subj[j], rr[j], ph[j]))
+            j += 1
+        poses[i] = slam._mu[:3]                           # read without the copies of the public views
+        covs[i] = slam._cov[:3, :3]
+        if i % 2000 == 0:
+            bar.update(min(2000, n - bar.n))
+    bar.update(n - bar.n)
+    bar.close()
+    seconds = time.perf_counter() - t_start
+    dr = dead_reckoning(start, stream.ds_l, stream.ds_r, robot.wheelbase)
+    truth = robot.truth_at(stream.t)
+    return MrclamResult(robot=robot, stream=stream, poses=poses, pose_covs=covs, dead_reckoning=dr, truth=truth,
+                        truth_ok=robot.truth_valid(stream.t), updates=updates, slam=slam, noise=noise,
+                        seconds=seconds)
+
+
+def _aligned_position_rmse(est, truth) -> float:
+    """Position RMSE after the rigid 2-D transform that best maps ``est`` onto ``truth`` itself."""
+    R, t = metrics.rigid_alignment_2d(est[:, :2], truth[:, :2])
+    return metrics.position_rmse(metrics.apply_alignment_2d(R, t, est[:, :2]), truth[:, :2])
+
+
+def summarize(result: MrclamResult) -> dict:
+    """The numbers of a run against Vicon (keys documented in the module docstring); plain JSON types."""
+    robot, slam = result.robot, result.slam
+    lms = slam.landmarks
+    mapped = sorted(i for i in lms if i in robot.landmarks)
+    est = np.array([lms[i] for i in mapped]).reshape(-1, 2)
+    tru = np.array([robot.landmarks[i] for i in mapped]).reshape(-1, 2)
+    if len(mapped) >= 2:
+        R, t = metrics.rigid_alignment_2d(est, tru)
+        err_al = np.hypot(*(metrics.apply_alignment_2d(R, t, est) - tru).T)
+        lm_rmse_al, lm_max_al = float(np.sqrt(np.mean(err_al ** 2))), float(err_al.max())
+    else:
+        R = t = lm_rmse_al = lm_max_al = None
+    lm_rmse = float(np.sqrt(np.mean(np.sum((est - tru) ** 2, axis=1)))) if mapped else None
+    ok = result.truth_ok
+    P, T, D, C = result.poses[ok], result.truth[ok], result.dead_reckoning[ok], result.pose_covs[ok]
+    err = metrics.pose_error(P, T)
+    eig = np.linalg.eigvalsh(C)
+    usable = eig[:, 0] > 1e-9 * np.maximum(eig[:, -1], 1e-300)   # skip the exactly known start
+    Cu, eu = C[usable], err[usable]
+    nees = np.einsum("ni,ni->n", eu, np.linalg.solve(Cu, eu[..., None])[..., 0]) if usable.any() else np.array([])
+    re_obs = [u for u in result.updates if not u.new_landmark]
+    nis = np.array([u.nis for u in re_obs if u.accepted], dtype=float)
+    rejected = sum(1 for u in re_obs if not u.accepted)
+    return {
+        "dataset": str(robot.folder.name),
+        "robot": robot.robot,
+        "markers_mapped": len(mapped),
+        "markers_total": len(robot.landmarks),
+        "landmark_rmse_m": lm_rmse,
+        "landmark_rmse_aligned_m": lm_rmse_al,
+        "landmark_max_error_aligned_m": lm_max_al,
+        "pose_rmse_m": metrics.position_rmse(P, T),
+        "pose_rmse_aligned_m": (metrics.position_rmse(metrics.apply_alignment_2d(R, t, P), T)
+                                if R is not None else None),
+        "heading_rmse_rad": metrics.heading_rmse(P, T),
+        "dead_reckoning_rmse_m": metrics.position_rmse(D, T),
+        "dead_reckoning_rmse_aligned_m": _aligned_position_rmse(D, T),
+        "observations": len(result.updates),
+        "rejected": int(rejected),
+        "rejected_fraction": rejected / len(re_obs) if re_obs else 0.0,
+        "nis_mean": float(nis.mean()) if nis.size else None,
+        "pose_nees_mean": float(nees.mean()) if nees.size else None,
+        "seconds": float(result.seconds),
+        "duration_s": float(result.t[-1] - result.t[0]),
+        "dropped": dict(robot.dropped),
+        "odometry_gaps": robot.odometry_gaps,
+        "noise": dict(result.noise),
+    }
+
+
+def format_summary(s: dict) -> str:
+    def cm(x):
+        return "n/a" if x is None else f"{100 * x:.1f} cm"
+
+    d, g = s["dropped"], s["odometry_gaps"]
+    nz = s["noise"]
+    gate = "no gate" if nz.get("gate_probability") is None else f"χ² gate {nz['gate_probability']}"
+    lines = [
+        f"source:            MR.CLAM {s['dataset']} robot {s['robot']}, {s['duration_s']:.0f} s "
+        f"(commanded odometry, {g['count']} command gaps > {mrclam.ODOMETRY_GAP} s, {g['total_s']:.0f} s in all)",
+        f"noise:             k {nz['k']:.3g}, k_r {nz['k_r']:.3g}, k_φ {nz['k_phi']:.3g}, "
+        f"σ_r,min {nz['sigma_r_min']:.3g} m, σ_φ,min {nz['sigma_phi_min']:.3g} rad, {gate}",
+        f"markers mapped:    {s['markers_mapped']} / {s['markers_total']}",
+        f"landmark RMSE:     as estimated {cm(s['landmark_rmse_m'])}   aligned {cm(s['landmark_rmse_aligned_m'])}"
+        f" (worst aligned {cm(s['landmark_max_error_aligned_m'])})",
+        f"position RMSE:     SLAM as estimated {cm(s['pose_rmse_m'])}, aligned {cm(s['pose_rmse_aligned_m'])}   "
+        f"dead reckoning {cm(s['dead_reckoning_rmse_m'])}, aligned {cm(s['dead_reckoning_rmse_aligned_m'])}",
+        f"heading RMSE:      SLAM {math.degrees(s['heading_rmse_rad']):.2f} deg",
+        f"observations:      {s['observations']} ({s['rejected']} rejected by the gate, "
+        f"{100 * s['rejected_fraction']:.1f}% of re-observations); dropped: {d['robot']} of robots, "
+        f"{d['unknown_barcode']} unknown barcodes",
+        f"NIS:               mean {s['nis_mean']:.2f} (2 for a consistent filter)" if s["nis_mean"] is not None
+        else "NIS:               n/a",
+        f"pose NEES:         mean {s['pose_nees_mean']:.2f} (3 for a consistent filter)"
+        if s["pose_nees_mean"] is not None else "pose NEES:         n/a",
+        f"time:              {s['seconds']:.1f} s elapsed",
+    ]
+    return "\n".join(lines)
+
+
+def plot_result(result: MrclamResult, ax=None):
+    """Vicon truth, dead reckoning, the SLAM trajectory and map (3σ ellipses), true landmarks."""
+    import matplotlib.pyplot as plt
+
+    from ekfslam_edu.plotting import covariance_ellipse
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8, 7))
+    tr, dr, sl = result.truth, result.dead_reckoning, result.poses
+    ax.plot(tr[:, 0], tr[:, 1], color="0.2", lw=0.8, label="Vicon truth")
+    ax.plot(dr[:, 0], dr[:, 1], color="tab:red", lw=0.8, ls="--", label="dead reckoning (commands)")
+    ax.plot(sl[:, 0], sl[:, 1], color="tab:blue", lw=0.8, label="EKF-SLAM (as estimated)")
+    true = np.array(list(result.robot.landmarks.values()))
+    ax.scatter(true[:, 0], true[:, 1], marker="s", s=40, facecolors="none", edgecolors="0.2", label="true landmarks")
+    lms = result.slam.landmarks
+    if lms:
+        est = np.array(list(lms.values()))
+        ax.scatter(est[:, 0], est[:, 1], marker="+", s=50, color="tab:blue", label="mapped landmarks (3σ)")
+        for mid, m in lms.items():
+            covariance_ellipse(ax, m, result.slam.landmark_cov(mid), n_sigma=3, color="tab:blue", lw=0.8)
+    ax.plot(*tr[0, :2], "o", color="k", ms=5, label="start")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{result.robot.name}: EKF-SLAM on commanded odometry")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    return ax
+
+
+def figure_bytes(result: MrclamResult) -> bytes:
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 7))
+    plot_result(result, ax=ax)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=None, untuned=False,
+         progress=True) -> int:
+    """The ``run`` command on an MR.CLAM folder. Arguments are checked before any work; the figure and the
+    JSON are written atomically and only after the run succeeded (errors propagate to the caller)."""
+    out = atomic.writable_dir(out, "--out")
+    if json_path is not None:
+        json_path = Path(json_path)
+        if json_path.is_dir() or json_path.name == "":
+            raise ValueError(f"--json: {json_path} is a directory, expected a file name")
+        atomic.writable_dir(json_path.parent, "--json")
+    rb = mrclam.load_robot(folder, robot)
+    noise = dict(UNTUNED_NOISE) if untuned else load_noise(noise_path)
+    result = run_mrclam(rb, noise=noise, progress=progress)
+    summary = summarize(result)
+    png = figure_bytes(result)
+    payload = json.dumps(summary, indent=2) + "\n"
+    fig_path = atomic.write_bytes(out / f"run_{rb.folder.name}_robot{rb.robot}.png", png)
+    if json_path is not None:
+        atomic.write_text(json_path, payload)
+    print(format_summary(summary))
+    print(f"figure:            {fig_path}")
+    if json_path is not None:
+        print(f"summary:           {json_path}")
+    return 0
+
+
+def add_arguments(p) -> None:
+    """The MR.CLAM options of ``run`` (shared with :mod:`ekfslam_edu.pipeline`'s dispatch)."""
+    p.add_argument("--robot", type=positive_int, default=1, help="MR.CLAM robot number (default 1)")
+    p.add_argument("--noise", default=None, metavar="JSON",
+                   help="MR.CLAM noise file from fit-noise (default data/mrclam6/noise.json)")
+    p.add_argument("--untuned", action="store_true",
+                   help="MR.CLAM: the untuned reference noise k 0.5, σ_r 0.15 m, σ_φ 0.05 rad, no gate")
+
+
+def _main(argv) -> int:
+    p = Parser(prog="python -m ekfslam_edu run",
+               description="EKF-SLAM on one robot of an MR.CLAM dataset folder; summary vs Vicon and a figure.")
+    p.add_argument("path", help="MR.CLAM dataset folder (e.g. data/mrclam6)")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON here")
+    p.add_argument("--out", default="artifacts", help="directory for the figure (default ./artifacts)")
+    add_arguments(p)
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    return main(a.path, a.robot, a.json, a.out, a.noise, a.untuned, progress=not a.no_progress)
+
+
+def cli(argv=None) -> int:
+    """``run`` on an MR.CLAM folder: every failure is one ``error: ...`` line and exit status 2."""
+    return run_command(_main, argv)
