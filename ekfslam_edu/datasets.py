@@ -5,10 +5,20 @@
 >>> ds_l, ds_r = run.wheel_displacements()
 >>> img = run.frame(0)                   # frames are decoded lazily
 
-Every problem — a missing file, a missing or extra column, a non-numeric or NaN cell, timestamps that do
-not increase, a frame file that is missing or unreadable — raises a ``ValueError`` naming the file
-(and the row, counted from 1 after the header, where one row is at fault). The file formats are
-documented in ``data/README.md``.
+Every problem raises a ``ValueError`` naming the file (and the row, counted from 1 after the header,
+where one row is at fault; the key, for JSON). Each file is checked — a missing file, a missing or
+extra column, a non-numeric or NaN cell, text that is not UTF-8, a last row cut short (no line end),
+timestamps that do not increase, a header with no rows — and so is **the run as a whole**:
+
+- ground truth is sampled on the encoders' clock (the same timestamps, row for row);
+- every frame and observation time lies inside the encoders' time span;
+- no encoder increment is physically impossible: ``|Δticks| · metres_per_tick / Δt`` stays within
+  ``robot.json``'s ``max_wheel_speed`` (m/s) for every sample;
+- ``camera.json`` holds a proper camera (:class:`ekfslam_edu.camera.Camera`: ``fx, fy > 0``, no skew,
+  principal point inside the image, ``T_rc`` a rotation with det +1) and the first frame has its size;
+  every later frame is checked as :meth:`Run.frame` reads it.
+
+The file formats are documented in ``data/README.md``.
 """
 
 from __future__ import annotations
@@ -35,14 +45,32 @@ NOISE_KEYS = ("k", "k_r", "k_phi", "sigma_r_min", "sigma_phi_min")
 
 
 # ------------------------------------------------------------------ CSV / JSON readers
-def _read_csv(path: Path, columns, integer=(), text=()):
-    """Read a CSV with exactly ``columns``; return ``{column: array}``. Integer/text columns as named."""
+def _read_text(path: Path) -> str:
+    """The file's text; not UTF-8 (a binary file) or a NUL byte → ValueError naming the file and row."""
     if not path.is_file():
         raise ValueError(f"{path}: file is missing")
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        row = data[:e.start].count(b"\n")
+        raise ValueError(f"{path}: row {row}: not UTF-8 text (byte 0x{data[e.start]:02x}; a binary file?)") from None
+    nul = text.find("\0")
+    if nul >= 0:
+        raise ValueError(f"{path}: row {text.count(chr(10), 0, nul)}: holds a NUL byte (a binary file?)")
+    return text
+
+
+def _read_csv(path: Path, columns, integer=(), text=()):
+    """Read a CSV with exactly ``columns``; return ``{column: array}``. Integer/text columns as named.
+
+    The file must end with a line break: a last row without one was cut short (an interrupted write)."""
+    content = _read_text(path)
+    rows = list(csv.reader(content.splitlines()))
     if not rows:
         raise ValueError(f"{path}: file is empty (expected header {','.join(columns)})")
+    if not content.endswith(("\n", "\r")):
+        raise ValueError(f"{path}: row {len(rows) - 1}: the last row has no line end (the file was cut short?)")
     header = [h.strip() for h in rows[0]]
     missing = [c for c in columns if c not in header]
     extra = [c for c in header if c not in columns]
@@ -97,9 +125,12 @@ def _read_json(path: Path) -> dict:
     if not path.is_file():
         raise ValueError(f"{path}: file is missing")
     try:
-        return json.loads(path.read_text())
+        d = json.loads(_read_text(path))
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a JSON object {{...}}, got {type(d).__name__}")
+    return d
 
 
 def _number(path: Path, d: dict, key: str, positive=False, nonnegative=False) -> float:
@@ -128,9 +159,11 @@ class Observations:
     _by_frame: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
+        # built once: the main job asks for every frame's list (for_frame hands out a copy)
         by = {}
-        for k, i in enumerate(self.frame_index):
-            by.setdefault(int(i), []).append(k)
+        for i, m, r, p in zip(self.frame_index.tolist(), self.marker_id.tolist(), self.r.tolist(),
+                              self.phi.tolist(), strict=True):
+            by.setdefault(i, []).append(Observation(m, r, p))
         self._by_frame = by
 
     def __len__(self):
@@ -138,8 +171,7 @@ class Observations:
 
     def for_frame(self, i) -> list[Observation]:
         """The observations of frame ``i`` as :class:`camera.Observation` (empty list if none)."""
-        return [Observation(int(self.marker_id[k]), float(self.r[k]), float(self.phi[k]))
-                for k in self._by_frame.get(int(i), [])]
+        return list(self._by_frame.get(int(i), ()))
 
 
 @dataclass
@@ -163,9 +195,9 @@ class Run:
     wheelbase: float
     metres_per_tick_l: float
     metres_per_tick_r: float
+    max_wheel_speed: float
     noise: dict
     observations: Observations
-    robot: dict = field(default_factory=dict, repr=False)
 
     @property
     def n_frames(self) -> int:
@@ -176,14 +208,7 @@ class Run:
         i = int(i)
         if not 0 <= i < self.n_frames:
             raise IndexError(f"frame index {i} outside [0, {self.n_frames})")
-        p = self.frame_paths[i]
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise ValueError(f"{p}: frame {i} cannot be read as an image")
-        if img.shape != (self.camera.height, self.camera.width):
-            raise ValueError(f"{p}: frame {i} is {img.shape[1]}x{img.shape[0]}, camera.json says "
-                             f"{self.camera.width}x{self.camera.height}")
-        return img
+        return _read_frame(self.frame_paths[i], i, self.camera)
 
     def wheel_displacements(self):
         """``(Δs_l, Δs_r)`` in metres, length N−1: tick differences × the nominal metres per tick."""
@@ -193,6 +218,52 @@ class Run:
     @property
     def duration(self) -> float:
         return float(self.encoder_t[-1] - self.encoder_t[0])
+
+
+def _read_frame(p: Path, i: int, camera: Camera) -> np.ndarray:
+    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"{p}: frame {i} cannot be read as an image")
+    if img.shape != (camera.height, camera.width):
+        raise ValueError(f"{p}: frame {i} is {img.shape[1]}x{img.shape[0]}, camera.json says "
+                         f"{camera.width}x{camera.height}")
+    return img
+
+
+def _same_clock(gt_p: Path, gt_t: np.ndarray, enc_t: np.ndarray) -> None:
+    """Ground truth must be sampled at the encoder times, row for row; say what differs."""
+    if gt_t.size != enc_t.size:
+        raise ValueError(f"{gt_p}: {gt_t.size} rows over t = {gt_t[0]:g}..{gt_t[-1]:g} s, but encoders.csv has "
+                         f"{enc_t.size} rows over t = {enc_t[0]:g}..{enc_t[-1]:g} s: ground truth must be "
+                         "sampled at every encoder time")
+    off = np.nonzero(np.abs(gt_t - enc_t) > 1e-6)[0]
+    if off.size:
+        k = int(off[0])
+        raise ValueError(f"{gt_p}: row {k + 1}: t = {gt_t[k]:g} s but encoders.csv row {k + 1} has t = {enc_t[k]:g} s "
+                         f"(offset {gt_t[k] - enc_t[k]:+g} s; {off.size} rows differ): ground truth must be "
+                         "on the encoders' clock")
+
+
+def _inside_span(p: Path, t: np.ndarray, enc_t: np.ndarray, what: str) -> None:
+    """Every time of ``t`` within the encoders' span (the filter has no odometry outside it)."""
+    out = np.nonzero((t < enc_t[0] - 1e-6) | (t > enc_t[-1] + 1e-6))[0]
+    if out.size:
+        k = int(out[0])
+        raise ValueError(f"{p}: row {k + 1}: {what} time t = {t[k]:g} s lies outside the encoders' span "
+                         f"{enc_t[0]:g}..{enc_t[-1]:g} s ({out.size} rows do)")
+
+
+def _possible_increments(p: Path, enc: dict, mpt_l: float, mpt_r: float, v_max: float) -> None:
+    """No wheel moves faster than ``v_max`` between two encoder samples."""
+    dt = np.diff(enc["t"])
+    for col, mpt in (("ticks_l", mpt_l), ("ticks_r", mpt_r)):
+        speed = np.abs(np.diff(enc[col])) * mpt / dt
+        bad = np.nonzero(speed > v_max)[0]
+        if bad.size:
+            k = int(bad[0]) + 2
+            raise ValueError(f"{p}: row {k}, column {col!r}: an increment of {int(enc[col][k - 1] - enc[col][k - 2])} "
+                             f"ticks in {dt[k - 2]:g} s is {speed[k - 2]:.3g} m/s, faster than robot.json's "
+                             f"max_wheel_speed {v_max:g} m/s")
 
 
 def load_run(path=None) -> Run:
@@ -206,17 +277,18 @@ def load_run(path=None) -> Run:
     enc_p = path / "encoders.csv"
     enc = _read_csv(enc_p, ENCODER_COLUMNS, integer=("ticks_l", "ticks_r"))
     _increasing(enc_p, enc["t"])
+    if enc["t"].size < 2:
+        raise ValueError(f"{enc_p}: only one sample; odometry needs at least two")
 
     gt_p = path / "ground_truth.csv"
     gt = _read_csv(gt_p, TRUTH_COLUMNS)
     _increasing(gt_p, gt["t"])
-    if gt["t"].size != enc["t"].size or not np.allclose(gt["t"], enc["t"], atol=1e-6):
-        raise ValueError(f"{gt_p}: timestamps must match encoders.csv row for row "
-                         f"({gt['t'].size} vs {enc['t'].size} rows)")
+    _same_clock(gt_p, gt["t"], enc["t"])
 
     fr_p = path / "frames.csv"
     fr = _read_csv(fr_p, FRAME_COLUMNS, integer=("index",), text=("file",))
     _increasing(fr_p, fr["t"])
+    _inside_span(fr_p, fr["t"], enc["t"], "frame")
     if not np.array_equal(fr["index"], np.arange(fr["index"].size)):
         bad = int(np.nonzero(fr["index"] != np.arange(fr["index"].size))[0][0]) + 1
         raise ValueError(f"{fr_p}: row {bad}: index must count 0, 1, 2, … (got {fr['index'][bad - 1]})")
@@ -242,6 +314,8 @@ def load_run(path=None) -> Run:
     mk = _read_csv(mk_p, MARKER_COLUMNS, integer=("id",))
     if len(set(mk["id"].tolist())) != mk["id"].size:
         raise ValueError(f"{mk_p}: marker ids are not unique")
+    if mk["id"].size == 0:
+        raise ValueError(f"{mk_p}: no markers (the header alone): the run needs its true map")
     markers = {int(i): np.array([x, y]) for i, x, y in zip(mk["id"], mk["x"], mk["y"], strict=True)}
     yaws = {int(i): float(a) for i, a in zip(mk["id"], mk["yaw"], strict=True)}
 
@@ -250,6 +324,8 @@ def load_run(path=None) -> Run:
     wheelbase = _number(rb_p, rb, "wheelbase", positive=True)
     mpt_l = _number(rb_p, rb, "metres_per_tick_l", positive=True)
     mpt_r = _number(rb_p, rb, "metres_per_tick_r", positive=True)
+    v_max = _number(rb_p, rb, "max_wheel_speed", positive=True)
+    _possible_increments(enc_p, enc, mpt_l, mpt_r, v_max)
     noise_d = rb.get("noise")
     if not isinstance(noise_d, dict):
         raise ValueError(f"{rb_p}: missing object 'noise' with keys {list(NOISE_KEYS)}")
@@ -259,6 +335,7 @@ def load_run(path=None) -> Run:
     ob = _read_csv(ob_p, OBSERVATION_COLUMNS, integer=("frame_index", "id"))
     _increasing(ob_p, ob["t"], strict=False, allow_empty=True)
     if ob["t"].size:
+        _inside_span(ob_p, ob["t"], enc["t"], "observation")
         fi = ob["frame_index"]
         bad = np.nonzero((fi < 0) | (fi >= len(frame_paths)))[0]
         if bad.size:
@@ -269,7 +346,11 @@ def load_run(path=None) -> Run:
         badr = np.nonzero(ob["r"] <= 0)[0]
         if badr.size:
             raise ValueError(f"{ob_p}: row {int(badr[0]) + 1}: range r must be > 0")
+        badp = np.nonzero(np.abs(ob["phi"]) > math.pi + 1e-6)[0]
+        if badp.size:
+            raise ValueError(f"{ob_p}: row {int(badp[0]) + 1}: bearing phi = {ob['phi'][badp[0]]} outside [-pi, pi]")
     observations = Observations(ob["frame_index"], ob["t"], ob["id"], ob["r"], ob["phi"])
+    _read_frame(frame_paths[0], 0, camera)       # the image size against the camera's, once at load
 
     arrays = dict(encoder_t=enc["t"], ticks_l=enc["ticks_l"], ticks_r=enc["ticks_r"], truth_t=gt["t"],
                   truth_poses=np.column_stack([gt["x"], gt["y"], gt["theta"]]), frame_t=fr["t"])
@@ -277,5 +358,5 @@ def load_run(path=None) -> Run:
         a.setflags(write=False)
     return Run(name=path.name, path=path, frame_paths=frame_paths, camera=camera, marker_length=marker_length,
                aruco_dictionary=dictionary, markers=markers, marker_yaws=yaws, wheelbase=wheelbase,
-               metres_per_tick_l=mpt_l, metres_per_tick_r=mpt_r, noise=noise, observations=observations,
-               robot=rb, **arrays)
+               metres_per_tick_l=mpt_l, metres_per_tick_r=mpt_r, max_wheel_speed=v_max, noise=noise,
+               observations=observations, **arrays)

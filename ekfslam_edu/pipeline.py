@@ -1,6 +1,6 @@
 """The main job: a recorded run → ArUco → EKF-SLAM, time-synchronised, with a summary and a figure.
 
-``python -m ekfslam_edu run [PATH] [--observations] [--out DIR] [--no-progress]``
+``python -m ekfslam_edu run [PATH] [--observations] [--gate P] [--out DIR] [--json PATH] [--no-progress]``
 
 Synchronisation: the encoder samples drive :meth:`EKFSLAM.predict` one by one; a camera frame taken at
 time ``t_f`` is used right after the last encoder sample with ``t ≤ t_f`` (every prediction up to the
@@ -8,25 +8,31 @@ frame's timestamp, then the update with that frame's observations). The filter s
 ground-truth start pose with zero covariance (the map frame *is* the start pose) and uses the run's
 recommended noise (``run.noise``).
 
-For notebooks: :func:`run_slam` returns a :class:`SlamResult`, :func:`summarize` the numbers and
-:func:`plot_result` the figure.
+For notebooks: :func:`run_slam` returns a :class:`SlamResult`, :func:`summarize` the numbers (keys in
+:mod:`ekfslam_edu.summary`; ``--json`` writes them) and :func:`plot_result` the figure.
+
+The command checks its arguments before any work, writes the figure and the ``--json`` file atomically
+(they appear only when the run succeeded) and turns every failure — a bad argument, a broken run folder,
+an unreadable frame found during the run — into one ``error: <file or argument>: <what>`` line.
 """
 
 from __future__ import annotations
 
-import argparse
+import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from ekfslam_edu import metrics
+from ekfslam_edu import atomic, plotting
+from ekfslam_edu._cli import Parser, open_probability, run_command
 from ekfslam_edu.datasets import load_run
 from ekfslam_edu.motion import odometry_step
 from ekfslam_edu.slam import EKFSLAM, UpdateResult
+from ekfslam_edu.summary import summarize_estimate
 
 
 @dataclass
@@ -53,28 +59,6 @@ class SlamResult:
         return np.array([u.nis for _, u in self.updates if u.nis is not None], dtype=float)
 
 
-class _Bar:
-    """A plain text progress bar on stderr."""
-
-    def __init__(self, total: int, label: str, enabled: bool):
-        self.total, self.label, self.enabled = max(int(total), 1), label, enabled
-        self.t0 = time.perf_counter()
-        self.last = -1
-
-    def __call__(self, done: int):
-        if not self.enabled:
-            return
-        pct = int(100 * done / self.total)
-        if pct == self.last and done < self.total:
-            return
-        self.last = pct
-        bar = "#" * (pct * 30 // 100)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {pct:3d}% {time.perf_counter() - self.t0:5.1f} s")
-        if done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs=None,
              front_end=None, record_covariances: bool = False) -> SlamResult:
     """EKF-SLAM over a whole run.
@@ -86,7 +70,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
         True: decode every frame and run the vision front end (:class:`aruco.MarkerFrontEnd`);
         False: use the precomputed ``run.observations``.
     progress : bool
-        Draw a text progress bar on stderr.
+        Show a progress bar (``tqdm.auto``: a widget in a notebook, text on stderr in a terminal).
     filter_kwargs : dict, optional
         Overrides/additions for :class:`EKFSLAM` (e.g. ``{"gate_probability": 0.999}``, ``{"k": 0.05}``).
     front_end : aruco.MarkerFrontEnd, optional
@@ -118,7 +102,8 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     res = SlamResult(t=np.asarray(run.encoder_t, dtype=float), poses=poses, pose_covs=covs, dead_reckoning=dr,
                      truth=np.asarray(run.truth_poses, dtype=float), frame_t=frame_t, slam=slam,
                      source="frames" if use_frames else "observations")
-    bar = _Bar(n, "ekf-slam" + (" (frames)" if use_frames else ""), progress)
+    bar = tqdm(total=n, desc="ekf-slam" + (" (frames)" if use_frames else ""), unit="sample",
+               disable=not progress, mininterval=0.5)
     k = 0                                     # next frame to use
     enc_t = res.t
     for i in range(n):
@@ -138,8 +123,9 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
             k += 1
         poses[i] = slam.pose
         covs[i] = slam.pose_cov
-        if i % 200 == 0 or i == n - 1:
-            bar(i + 1)
+        if i % 200 == 199 or i == n - 1:
+            bar.update(i + 1 - bar.n)
+    bar.close()
     res.wall_time = time.perf_counter() - t_start
     return res
 
@@ -147,153 +133,131 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
 def summarize(result: SlamResult, run) -> dict:
     """Accuracy and consistency of a :class:`SlamResult` against the run's ground truth.
 
-    Landmark RMSE compares the map with the true markers directly (no alignment: the map frame is the
-    start pose, which equals the true start pose). Landmark consistency: the NEES ``eᵀ Σ_m⁻¹ e`` (2 dof)
-    of each mapped true marker at the end of the run, its mean (2 for a consistent filter), and the
-    fraction of markers inside their 3σ ellipse (NEES ≤ 9; 98.9 % for a consistent filter). NIS
-    statistics use every re-observation the filter accepted; the 95 % bounds are the two-sided χ²(2)
-    quantiles. Pose consistency: the NEES (3 dof) of the filtered pose at every encoder sample whose
-    covariance is well conditioned (the start, known exactly, and the first steps, whose covariance
-    has rank 2, are skipped), its mean (3 for a consistent
-    filter) and the fraction inside the two-sided 95 % χ²(3) bounds.
+    :func:`ekfslam_edu.summary.summarize_estimate` on the run's arrays (keys documented there), plus
+    ``source`` ("frames" or "observations"). The "as estimated" numbers compare the map and trajectory
+    with the truth directly (the map frame is the start pose, which equals the true start pose); the
+    ``*_aligned_m`` ones first align the map onto the truth (rigid 2-D, least squares).
     """
     slam = result.slam
     lms = slam.landmarks
-    mapped = [i for i in lms if i in run.markers]
-    lm_err = np.array([lms[i] - run.markers[i] for i in mapped]).reshape(-1, 2)
-    lm_nees = np.array([metrics.nees(e, slam.landmark_cov(i)) for i, e in zip(mapped, lm_err, strict=True)], dtype=float)
-    nis = np.array([u.nis for _, u in result.updates if u.nis is not None and u.accepted], dtype=float)
-    lo, hi = metrics.chi2_bounds(2, 1, 0.95)
-    truth = result.truth
-    pose_err = metrics.pose_error(result.poses, truth)
-    eig = np.linalg.eigvalsh(result.pose_covs)
-    usable = eig[:, 0] > 1e-9 * eig[:, -1]          # skip the exactly known start and its rank-deficient first steps
-    pose_nees = np.array([metrics.nees(e, c) for e, c in zip(pose_err[usable], result.pose_covs[usable], strict=True)])
-    plo, phi_ = metrics.chi2_bounds(3, 1, 0.95)
-    return {
-        "source": result.source,
-        "markers_mapped": len(mapped),
-        "markers_total": len(run.markers),
-        "unknown_ids": sorted(set(lms) - set(run.markers)),
-        "slam_position_rmse": metrics.position_rmse(result.poses, truth),
-        "dr_position_rmse": metrics.position_rmse(result.dead_reckoning, truth),
-        "slam_heading_rmse": metrics.heading_rmse(result.poses, truth),
-        "dr_heading_rmse": metrics.heading_rmse(result.dead_reckoning, truth),
-        "slam_final_position_error": float(np.hypot(*(result.poses[-1, :2] - truth[-1, :2]))),
-        "dr_final_position_error": float(np.hypot(*(result.dead_reckoning[-1, :2] - truth[-1, :2]))),
-        "landmark_rmse": float(np.sqrt(np.mean(np.sum(lm_err ** 2, axis=1)))) if mapped else float("nan"),
-        "landmark_max_error": float(np.max(np.hypot(lm_err[:, 0], lm_err[:, 1]))) if mapped else float("nan"),
-        "landmark_nees": lm_nees,
-        "landmark_nees_mean": float(np.mean(lm_nees)) if mapped else float("nan"),
-        "landmark_fraction_in_3sigma": float(np.mean(lm_nees <= 9.0)) if mapped else float("nan"),
-        "pose_nees_mean": float(np.mean(pose_nees)) if pose_nees.size else float("nan"),
-        "pose_nees_fraction_in_95": metrics.fraction_inside(pose_nees, plo, phi_) if pose_nees.size else float("nan"),
-        "n_observations": len(result.updates),
-        "n_rejected_by_gate": sum(1 for _, u in result.updates if not u.accepted),
-        "nis_mean": float(np.mean(nis)) if nis.size else float("nan"),
-        "nis_fraction_in_95": metrics.fraction_inside(nis, lo, hi) if nis.size else float("nan"),
-        "nis_bounds_95": (lo, hi),
-        "wall_time": float(result.wall_time),
-    }
+    re_obs = [u for _, u in result.updates if not u.new_landmark]
+    s = {"source": result.source}
+    s.update(summarize_estimate(
+        poses=result.poses, pose_covs=result.pose_covs, dead_reckoning=result.dead_reckoning,
+        landmarks=lms, landmark_covs={i: slam.landmark_cov(i) for i in lms},
+        truth=result.truth, true_landmarks=run.markers,
+        nis=[u.nis for u in re_obs if u.accepted and u.nis is not None],
+        observations=len(result.updates), rejected=sum(1 for u in re_obs if not u.accepted),
+        seconds=result.wall_time))
+    return s
+
+
+def _cm(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f} cm"
+
+
+def _num(x, fmt: str, scale: float = 1.0) -> str:
+    return "n/a" if x is None else format(scale * x, fmt)
 
 
 def format_summary(s: dict) -> str:
+    """The summary as the lines ``run`` prints; says which numbers are aligned; ``n/a`` where undefined."""
+    slam, dr = s["pose_rmse_m"], s["dead_reckoning_rmse_m"]
+    ratio = f"   (ratio {slam / dr:.2f})" if slam is not None and dr else ""
+    deg = 180.0 / math.pi
+    lo, hi = s["nis_bounds_95"]
     lines = [
         f"source:            {s['source']}",
         f"markers mapped:    {s['markers_mapped']} / {s['markers_total']}"
         + (f"  (unknown ids {s['unknown_ids']})" if s["unknown_ids"] else ""),
-        f"position RMSE:     SLAM {100 * s['slam_position_rmse']:.1f} cm   dead reckoning {100 * s['dr_position_rmse']:.1f} cm"
-        f"   (ratio {s['slam_position_rmse'] / s['dr_position_rmse']:.2f})",
-        f"heading RMSE:      SLAM {math.degrees(s['slam_heading_rmse']):.2f} deg   dead reckoning {math.degrees(s['dr_heading_rmse']):.2f} deg",
-        f"final position:    SLAM {100 * s['slam_final_position_error']:.1f} cm   dead reckoning {100 * s['dr_final_position_error']:.1f} cm",
-        f"landmark RMSE:     {100 * s['landmark_rmse']:.2f} cm (max {100 * s['landmark_max_error']:.2f} cm)",
-        f"landmark NEES:     mean {s['landmark_nees_mean']:.2f} (2 for a consistent filter), "
-        f"{100 * s['landmark_fraction_in_3sigma']:.0f}% of the true markers inside their 3σ ellipse (98.9% expected)",
-        f"pose NEES:         mean {s['pose_nees_mean']:.2f} (3 for a consistent filter), "
-        f"{100 * s['pose_nees_fraction_in_95']:.1f}% of the samples inside the 95% chi2(3) bounds",
-        f"observations:      {s['n_observations']} ({s['n_rejected_by_gate']} rejected by the gate)",
-        f"NIS:               mean {s['nis_mean']:.2f} (2 for a consistent filter), "
-        f"{100 * s['nis_fraction_in_95']:.1f}% inside the 95% chi2(2) bounds "
-        f"[{s['nis_bounds_95'][0]:.3f}, {s['nis_bounds_95'][1]:.2f}]",
-        f"time:              {s['wall_time']:.1f} s elapsed",
+        f"position RMSE:     SLAM {_cm(slam)} as estimated, {_cm(s['pose_rmse_aligned_m'])} aligned   "
+        f"dead reckoning {_cm(dr)}{ratio}",
+        f"heading RMSE:      SLAM {_num(s['heading_rmse_rad'], '.2f', deg)} deg   "
+        f"dead reckoning {_num(s['dead_reckoning_heading_rmse_rad'], '.2f', deg)} deg",
+        f"final position:    SLAM {_cm(s['final_position_error_m'])}   "
+        f"dead reckoning {_cm(s['dead_reckoning_final_position_error_m'])}",
+        f"landmark RMSE:     {_num(s['landmark_rmse_m'], '.2f', 100)} cm as estimated "
+        f"(max {_num(s['landmark_max_error_m'], '.2f', 100)} cm), "
+        f"{_num(s['landmark_rmse_aligned_m'], '.2f', 100)} cm aligned",
+        f"landmark NEES:     mean {_num(s['landmark_nees_mean'], '.2f')} (2 for a consistent filter), "
+        f"{_num(s['landmark_fraction_in_3sigma'], '.0f', 100)}% of the true markers inside their 3σ ellipse "
+        "(98.9% expected)",
+        f"pose NEES:         mean {_num(s['pose_nees_mean'], '.2f')} (3 for a consistent filter), "
+        f"{_num(s['pose_nees_fraction_in_95'], '.1f', 100)}% of the samples inside the 95% chi2(3) bounds",
+        f"observations:      {s['observations']} ({s['rejected']} rejected by the gate)",
+        f"NIS:               mean {_num(s['nis_mean'], '.2f')} (2 for a consistent filter), "
+        f"{_num(s['nis_fraction_in_95'], '.1f', 100)}% inside the 95% chi2(2) bounds [{lo:.3f}, {hi:.2f}]",
+        "aligned:           after the least-squares rigid 2-D alignment of the map onto the true markers",
+        f"time:              {s['seconds']:.1f} s elapsed",
     ]
     return "\n".join(lines)
 
 
-def _ellipse(ax, mean, cov, n_sigma=3.0, **kw):
-    try:
-        from ekfslam_edu.plotting import covariance_ellipse
-    except ImportError:   # plotting is written separately; keep the figure working without it
-        from matplotlib.patches import Ellipse
-        vals, vecs = np.linalg.eigh(np.asarray(cov, dtype=float))
-        vals = np.clip(vals, 0, None)
-        angle = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
-        e = Ellipse(mean, 2 * n_sigma * math.sqrt(vals[1]), 2 * n_sigma * math.sqrt(vals[0]), angle=angle,
-                    fill=False, **kw)
-        ax.add_patch(e)
-        return e
-    return covariance_ellipse(ax, mean, cov, n_sigma=n_sigma, **kw)
-
-
 def plot_result(result: SlamResult, run, ax=None):
     """Ground truth, dead reckoning, SLAM trajectory, mapped markers with 3σ ellipses, true markers."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
+        import matplotlib.pyplot as plt
         _, ax = plt.subplots(figsize=(8, 7))
-    tr, dr, sl = result.truth, result.dead_reckoning, result.poses
-    ax.plot(tr[:, 0], tr[:, 1], color="0.2", lw=1.2, label="ground truth")
-    ax.plot(dr[:, 0], dr[:, 1], color="tab:red", lw=1.0, ls="--", label="dead reckoning")
-    ax.plot(sl[:, 0], sl[:, 1], color="tab:blue", lw=1.0, label="EKF-SLAM")
-    true = np.array([run.markers[i] for i in sorted(run.markers)])
-    ax.scatter(true[:, 0], true[:, 1], marker="s", s=30, facecolors="none", edgecolors="0.3", label="true markers")
+    plotting.plot_trajectory(ax, result.truth, color="0.2", lw=1.2, label="ground truth")
+    plotting.plot_trajectory(ax, result.dead_reckoning, color="tab:red", lw=1.0, ls="--", label="dead reckoning")
+    plotting.plot_trajectory(ax, result.poses, color="tab:blue", lw=1.0, label="EKF-SLAM")
+    plotting.plot_true_markers(ax, run.markers, s=30, edgecolor="0.3")
     slam = result.slam
     lms = slam.landmarks
-    if lms:
-        est = np.array(list(lms.values()))
-        ax.scatter(est[:, 0], est[:, 1], marker="+", s=40, color="tab:blue", label="mapped markers (3σ)")
-        for mid, m in lms.items():
-            _ellipse(ax, m, slam.landmark_cov(mid), n_sigma=3, color="tab:blue", lw=0.8)
-    ax.plot(*tr[0, :2], "o", color="k", ms=5, label="start")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{run.name}: EKF-SLAM from {result.source}")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    return ax
+    plotting.plot_map(ax, lms, {i: slam.landmark_cov(i) for i in lms}, 3, labels=False,
+                      label="mapped markers (3σ)", s=40)
+    ax.plot(*result.truth[0, :2], "o", color="k", ms=5, label="start")
+    return plotting.map_axes(ax, f"{run.name}: EKF-SLAM from {result.source}", legend="outside")
 
 
 def cli(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ekfslam_edu run",
-                                description="EKF-SLAM on a recorded run: frames → ArUco → filter; prints a summary "
-                                            "and saves a figure.")
+    """``python -m ekfslam_edu run``: every failure is one ``error: ...`` line and exit status 2."""
+    return run_command(_main, argv)
+
+
+def _main(argv) -> int:
+    p = Parser(prog="python -m ekfslam_edu run",
+               description="EKF-SLAM on a recorded run: frames → ArUco → filter; prints a summary "
+                           "and saves a figure.")
     p.add_argument("path", nargs="?", default=None, help="run directory (default: the bundled data/room)")
     p.add_argument("--observations", action="store_true",
                    help="use the precomputed observations.csv instead of running the vision front end")
     p.add_argument("--out", default="artifacts", help="directory for the figure (default ./artifacts)")
-    p.add_argument("--gate", type=float, default=None, metavar="P",
-                   help="reject re-observations beyond the χ²(2) quantile P (e.g. 0.999); default no gate")
+    p.add_argument("--json", default=None, metavar="PATH",
+                   help="also write the summary as JSON to PATH (keys: see data/README.md)")
+    p.add_argument("--gate", type=open_probability, default=None, metavar="P",
+                   help="reject re-observations beyond the χ²(2) quantile P, 0 < P < 1 (e.g. 0.999); "
+                        "default no gate")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    try:
-        run = load_run(a.path)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    # every argument is checked before the run: where the figure and the JSON will go
+    out = atomic.writable_dir(a.out, "--out")
+    json_path = None
+    if a.json is not None:
+        json_path = Path(a.json)
+        if json_path.is_dir() or json_path.name == "":
+            raise ValueError(f"--json: {a.json} is a directory, expected a file name")
+        atomic.writable_dir(json_path.parent, "--json")
+    run = load_run(a.path)
+    if a.observations and len(run.observations) == 0:
+        raise ValueError(f"{run.path / 'observations.csv'}: holds no observations (run without --observations "
+                         "to detect them in the frames)")
     kw = {} if a.gate is None else {"gate_probability": a.gate}
     result = run_slam(run, use_frames=not a.observations, progress=not a.no_progress, filter_kwargs=kw)
     summary = summarize(result, run)
-    print(format_summary(summary))
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(8, 7))
-    plot_result(result, run, ax=ax)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    fig_path = out / f"run_{run.name}.png"
-    fig.savefig(fig_path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        plot_result(result, run, ax=ax)
+        fig_path = atomic.savefig(fig, out / f"run_{run.name}.png", dpi=120, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    if json_path is not None:
+        atomic.write_text(json_path, json.dumps(summary, indent=2) + "\n")
+    print(format_summary(summary))
     print(f"figure:            {fig_path}")
+    if json_path is not None:
+        print(f"summary:           {json_path}")
     return 0

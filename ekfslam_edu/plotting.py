@@ -170,6 +170,26 @@ def plot_true_markers(ax, markers: dict, *, labels: bool = False, **kw):
     return points
 
 
+def map_axes(ax, title: str | None = None, *, legend: str | None = "best", fontsize: float = 8,
+             adjustable: str = "box"):
+    """The axis dressing every map figure shares: equal metres on both axes, labels, grid, legend, title.
+
+    ``legend="outside"`` puts the legend to the right of the axes (for busy maps); ``None`` draws none.
+    Returns ``ax``.
+    """
+    ax.set_aspect("equal", adjustable=adjustable)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    if title is not None:
+        ax.set_title(title, fontsize=fontsize + 2)
+    if legend == "outside":
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=fontsize)
+    elif legend is not None:
+        ax.legend(loc=legend, fontsize=fontsize)
+    return ax
+
+
 # ------------------------------------------------------------------ matrices
 def _check_square(matrix, name: str) -> np.ndarray:
     m = np.asarray(matrix, dtype=float)

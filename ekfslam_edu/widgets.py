@@ -136,12 +136,7 @@ def motion_banana_figure(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples
         share = f", {100 * inside:.0f} % of samples inside"
     else:
         share = ""
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"k = {k:.2f}, b = {b:.2f} m, {int(steps)} steps{share}", fontsize=10)
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(True, alpha=0.3)
+    plotting.map_axes(ax, f"k = {k:.2f}, b = {b:.2f} m, {int(steps)} steps{share}", adjustable="datalim")
     fig.tight_layout()
     return fig
 
@@ -253,12 +248,7 @@ def slam_frame_figure(index, times, poses, frame_times, frame_means, frame_landm
         plotting.covariance_ellipse(ax, robot[:2], robot_cov, n_sigma, edgecolor="tab:orange", linewidth=1.5)
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"frame {index} of {n_frames - 1}, t = {t_now:.1f} s, {len(ids)} landmarks", fontsize=10)
-    ax.legend(loc="best", fontsize=7)
-    ax.grid(True, alpha=0.3)
+    plotting.map_axes(ax, f"frame {index} of {n_frames - 1}, t = {t_now:.1f} s, {len(ids)} landmarks", fontsize=7)
     if with_matrix:
         plotting.plot_covariance_matrix(ax_m, cov, correlation=True)
         ax_m.set_title(f"correlation matrix ({cov.shape[0]}×{cov.shape[0]})", fontsize=10)

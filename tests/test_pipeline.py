@@ -21,15 +21,18 @@ def test_targets_from_observations(run, result):
     s = pipeline.summarize(result, run)
     assert s["markers_mapped"] == s["markers_total"] == len(run.markers)
     assert s["unknown_ids"] == []
-    assert s["slam_position_rmse"] <= s["dr_position_rmse"] / 3
-    assert s["landmark_rmse"] <= 0.05
-    assert s["slam_heading_rmse"] < s["dr_heading_rmse"]
+    assert s["pose_rmse_m"] <= s["dead_reckoning_rmse_m"] / 3
+    assert s["landmark_rmse_m"] <= 0.05
+    # the map frame is the true start pose: aligning the map onto the truth can only help, a little
+    assert s["landmark_rmse_aligned_m"] <= s["landmark_rmse_m"]
+    assert s["pose_rmse_aligned_m"] <= 1.5 * s["pose_rmse_m"]
+    assert s["heading_rmse_rad"] < s["dead_reckoning_heading_rmse_rad"]
     assert 0.3 < s["nis_mean"] < 6.0                       # not wildly inconsistent either way
     assert s["nis_fraction_in_95"] > 0.8
     # the map is close to consistent: most true markers inside their 3σ ellipse
     assert s["landmark_fraction_in_3sigma"] >= 0.8
     assert 0.5 < s["landmark_nees_mean"] < 8.0
-    assert len(s["landmark_nees"]) == s["markers_mapped"]
+    assert s["observations"] == len(run.observations) and s["rejected"] == 0
 
 
 def test_format_summary_states_consistency_and_a_sanitizable_time(run, result):
@@ -66,7 +69,7 @@ def test_dead_reckoning_ignores_the_camera(run, result):
 def test_gate_and_filter_kwargs_are_passed(run):
     res = pipeline.run_slam(run, use_frames=False, filter_kwargs={"gate_probability": 0.5})
     s = pipeline.summarize(res, run)
-    assert s["n_rejected_by_gate"] > 0                       # a 50 % gate rejects many correct updates
+    assert s["rejected"] > 0                       # a 50 % gate rejects many correct updates
 
 
 def test_cli_from_observations_writes_the_figure(tmp_path, capsys):
