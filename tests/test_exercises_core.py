@@ -325,15 +325,15 @@ def test_ch04_update_names_the_earlier_exercise_that_is_wrong(capsys):
 
 
 def test_unsolved_exercise_reports_and_returns_false(capsys):
-    assert ch04_update.check_observe(stub_observe) is False
+    assert not ch04_update.check_observe(stub_observe)
     out = capsys.readouterr().out
     assert out.startswith("not solved yet — stub_observe still raises NotImplementedError"), out
     assert "ch04_update.hint('observe')" in out
     # an update built on the unsolved observe: still not solved, and it says which function is the stub
-    assert ch04_update.check_update(_update_with(stub_observe)) is False
+    assert not ch04_update.check_update(_update_with(stub_observe))
     out = capsys.readouterr().out
     assert "ekf_update calls stub_observe, which is still a stub" in out, out
-    assert ch04_update.check_observe(measurement.observe) is True
+    assert ch04_update.check_observe(measurement.observe)
 
 
 def test_crash_report_is_short_and_names_the_learner_line():

@@ -8,10 +8,11 @@ on success it prints one line starting with ``✓`` so the notebook output is st
 The API a chapter module uses (chapters 08 and 09 too)
 ------------------------------------------------------
 ``@exercise("observe")``
-    Decorates a check ``check_x(func, ...)``. The decorated check returns ``True`` when it passes;
+    Decorates a check ``check_x(func, ...)``. The decorated check returns a :class:`CheckResult`,
+    true when it passes (it displays nothing, so a cell ending with a check shows only the ``✓`` line);
     when the learner's function is still the student edition's stub (it raises
-    ``NotImplementedError``), it prints one line ``not solved yet — …`` and returns ``False`` so the
-    notebook goes on; on a wrong answer it raises :class:`ExerciseFailed`, which IPython shows in a
+    ``NotImplementedError``), it prints one line ``not solved yet — …`` and returns a false result so
+    the notebook goes on; on a wrong answer it raises :class:`ExerciseFailed`, which IPython shows in a
     few lines (no traceback) followed by the hint to ask for. When the learner's function calls
     another learner function that failed (or is unsolved in) its own check earlier, the message says
     so first. A notebook uses a learner's function after its check only behind the check::
@@ -59,6 +60,27 @@ class ExerciseFailed(AssertionError):
         if self.exercise and self.module:
             lines.append(f"(stuck? {self.module}.hint({self.exercise!r}) gives one more hint per call)")
         return lines
+
+
+class CheckResult:
+    """What a decorated check returns: true when passed, false when not solved yet.
+
+    It displays nothing in a notebook (``_ipython_display_``), so a cell that ends with a check shows only
+    the check's own line, and ``if check(func): ...`` runs code that needs the learner's answer only
+    when it passed.
+    """
+
+    def __init__(self, solved: bool):
+        self.solved = bool(solved)
+
+    def __bool__(self) -> bool:
+        return self.solved
+
+    def __repr__(self) -> str:
+        return "passed" if self.solved else "not solved yet"
+
+    def _ipython_display_(self) -> None:
+        pass
 
 
 class NotSolved(Exception):
@@ -158,8 +180,8 @@ def _name_of(func) -> str:
 def exercise(name: str):
     """Decorate a chapter's ``check_x(func, ...)``: hints on failure, "not solved yet" for a stub.
 
-    See the module docstring. The wrapped check returns ``True`` (passed) or ``False`` (not solved yet)
-    and raises :class:`ExerciseFailed` for a wrong answer.
+    See the module docstring. The wrapped check returns a true :class:`CheckResult` (passed) or a false
+    one (not solved yet) and raises :class:`ExerciseFailed` for a wrong answer.
     """
 
     def wrap(check):
@@ -173,7 +195,7 @@ def exercise(name: str):
                 _remember(func, name, None)
                 print(f"not solved yet — {exc}. When you have written it, run this cell again "
                       f"({module}.hint({name!r}) gives one more hint per call).")
-                return False
+                return CheckResult(False)
             except ExerciseFailed as exc:
                 _remember(func, name, False)
                 earlier = _earlier_problem(func)
@@ -182,7 +204,7 @@ def exercise(name: str):
                 exc.exercise, exc.module = name, module
                 raise exc.with_traceback(None) from None
             _remember(func, name, True)
-            return True
+            return CheckResult(True)
 
         checked.exercise = name
         return checked
