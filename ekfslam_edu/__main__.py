@@ -14,6 +14,7 @@ COMMANDS = {
     "simulate": ("ekfslam_edu.simulate", "regenerate a recorded run (the bundled data/room is seed 0)"),
     "bench": ("ekfslam_edu.bench", "per-step time of the textbook filter vs EKFSLAM vs one copy of Σ"),
     "consistency": ("ekfslam_edu.monte_carlo", "NEES/NIS over Monte Carlo runs of the pure-model simulation"),
+    "student-edition": ("ekfslam_edu.student_edition", "write the student notebooks: solutions replaced by stubs"),
     "fit-noise": ("ekfslam_edu.mrclam_fit", "fit odometry k and measurement noise of an MR.CLAM robot against Vicon"),
 }
 
