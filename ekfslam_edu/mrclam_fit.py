@@ -18,7 +18,7 @@ an approximation the window choice makes explicit.
 **Measurement noise.** Residuals ``z − h(ξ_Vicon, m_Vicon)`` of every landmark measurement. For range
 and bearing separately, ``σ = max(k x, σ_min)`` (eq. 10 with its floor, ``x = r`` or ``|φ|``) is fitted
 by maximum likelihood, and so is the constant model ``σ = σ_min``; outliers (``|e| > 4σ``, iterated)
-are left out of both fits and counted. The model with the lower AIC on the same residuals is kept.
+are left out of both fits and counted. The model with the lower BIC on the same residuals is kept.
 A χ² gate at 0.999 is recommended when the outlier fraction is far above the Gaussian ``6e-5``.
 """
 
@@ -143,17 +143,22 @@ def fit_scale_model(x, e, outlier_z: float = OUTLIER_Z, constant: bool = False) 
 
 
 def choose_model(x, e) -> dict:
-    """Eq. 10 with a floor vs a constant σ: each fitted, compared by AIC on the eq.-10 fit's inliers."""
+    """Eq. 10 with a floor vs a constant σ: each fitted, compared by BIC on the residuals both call inliers.
+
+    The constant model is nested in eq. 10 with a floor (``k → 0``), so the richer model always fits at least
+    as well; BIC's ``ln n`` per parameter keeps it from winning on noise alone.
+    """
     full = fit_scale_model(x, e)
     const = fit_scale_model(x, e, constant=True)
     inl = full["inliers"] & const["inliers"]
     x, e = np.abs(np.asarray(x, float)), np.asarray(e, float)
-    aic_full = 2 * 2 + 2 * _nll(np.maximum(full["k"] * x, full["sigma_min"])[inl], e[inl])
-    aic_const = 2 * 1 + 2 * _nll(np.full(inl.sum(), const["sigma_min"]), e[inl])
-    pick = full if aic_full <= aic_const else const
+    n = int(inl.sum())
+    bic_full = 2 * math.log(n) + 2 * _nll(np.maximum(full["k"] * x, full["sigma_min"])[inl], e[inl])
+    bic_const = 1 * math.log(n) + 2 * _nll(np.full(n, const["sigma_min"]), e[inl])
+    pick = full if bic_full < bic_const else const
     return {"model": "eq10_floor" if pick is full else "constant", "k": pick["k"], "sigma_min": pick["sigma_min"],
             "outlier_fraction": pick["outlier_fraction"], "bias": pick["bias"],
-            "aic_eq10_floor": aic_full, "aic_constant": aic_const,
+            "bic_eq10_floor": bic_full, "bic_constant": bic_const,
             "eq10_floor": {"k": full["k"], "sigma_min": full["sigma_min"]}, "constant_sigma": const["sigma_min"]}
 
 
@@ -180,7 +185,7 @@ def fit_noise(robot: mrclam.MrclamRobot, window=None) -> dict:
         "bearing": brg,
         "method": ("k: ML of Vicon wheel-displacement increments over windows of the median measurement "
                    "interval under Σ_u = diag((kΔs_r)², (kΔs_l)²); range/bearing: ML of σ = max(k x, σ_min) "
-                   "vs constant σ (AIC), outliers |e| > 4σ trimmed; χ² gate 0.999 when outliers exceed "
+                   "vs constant σ (BIC), outliers |e| > 4σ trimmed; χ² gate 0.999 when outliers exceed "
                    "10x the Gaussian rate"),
         "command": f"python -m ekfslam_edu fit-noise DIR --robot {robot.robot}",
     }
@@ -194,10 +199,10 @@ def format_fit(fit: dict) -> str:
         f"odometry:   k = {o['k']:.3f} (windows of {o['window_s']:.3f} s, {o['windows']} used, "
         f"{o['windows_static']} with a wheel commanded still left out)",
         f"range:      {r['model']}: k_r = {r['k']:.4f}, σ_r,min = {r['sigma_min']:.4f} m "
-        f"(AIC eq.10+floor {r['aic_eq10_floor']:.0f}, constant {r['aic_constant']:.0f}); "
+        f"(BIC eq.10+floor {r['bic_eq10_floor']:.0f}, constant {r['bic_constant']:.0f}); "
         f"outliers {100 * r['outlier_fraction']:.2f}%, bias {100 * r['bias']:.1f} cm",
         f"bearing:    {b['model']}: k_φ = {b['k']:.4f}, σ_φ,min = {b['sigma_min']:.4f} rad "
-        f"(AIC eq.10+floor {b['aic_eq10_floor']:.0f}, constant {b['aic_constant']:.0f}); "
+        f"(BIC eq.10+floor {b['bic_eq10_floor']:.0f}, constant {b['bic_constant']:.0f}); "
         f"outliers {100 * b['outlier_fraction']:.2f}%, bias {b['bias']:.4f} rad",
         f"gate:       {'none' if rec['gate_probability'] is None else 'χ²(2) ' + str(rec['gate_probability'])}",
     ])

@@ -1,0 +1,278 @@
+"""MR.CLAM: the loader on good and corrupted data, the event stream, truth interpolation, the noise fit
+on synthetic data with known parameters, and the ``run`` / ``fit-noise`` commands."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ekfslam_edu import mrclam, mrclam_fit, mrclam_run
+from ekfslam_edu.__main__ import main as cli_main
+from ekfslam_edu.geometry import wrap_angle
+from ekfslam_edu.motion import dead_reckoning
+
+HEAD = "# MR.CLAM-like test file\n# Time [s] ...\n"
+T0 = 1248444175.0
+
+
+def _write(folder: Path, name: str, rows, gz=False):
+    text = HEAD + "".join(" \t".join(str(c) for c in r) + "\n" for r in rows)
+    if gz:
+        with gzip.open(folder / (name + ".gz"), "wt") as f:
+            f.write(text)
+    else:
+        (folder / name).write_text(text)
+
+
+def make_dataset(folder: Path, robots=(1,), gz=True, seed=0):
+    """A small synthetic MR.CLAM folder: robot drives a circle, sees 3 landmarks, truth at 100 Hz."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    _write(folder, "Barcodes.dat", [(1, 5), (2, 14), (6, 63), (7, 81), (8, 7)])
+    lms = {6: (2.0, 0.0), 7: (0.0, 2.0), 8: (-2.0, 0.0)}
+    _write(folder, "Landmark_Groundtruth.dat", [(s, x, y, 0.0001, 0.0001) for s, (x, y) in lms.items()])
+    for n in robots:
+        t = T0 + 1.0 + np.arange(0, 20, 0.01)
+        v, w = 0.1, 0.1
+        _write(folder, f"Robot{n}_Odometry.dat", [(f"{a:.3f}", v, w) for a in t], gz)
+        tt = T0 + np.arange(0, 22, 0.01)
+        ang = w * (tt - t[0])                      # truth: a circle of radius v/w from the origin
+        x, y = (v / w) * np.sin(ang), (v / w) * (1 - np.cos(ang))
+        _write(folder, f"Robot{n}_Groundtruth.dat",
+               [(f"{a:.3f}", f"{b:.6f}", f"{c:.6f}", f"{d:.6f}") for a, b, c, d in zip(tt, x, y, wrap_angle(ang),
+                                                                                       strict=True)], gz)
+        rows = []
+        for k, tm in enumerate(T0 + 1.5 + np.arange(0, 18, 0.5)):
+            bc = [63, 81, 7, 14, 99][k % 5]        # 14 is robot 2, 99 is not in Barcodes.dat
+            rows.append((f"{tm:.3f}", bc, f"{1.0 + rng.uniform():.3f}", f"{rng.uniform(-0.5, 0.5):.3f}"))
+        _write(folder, f"Robot{n}_Measurement.dat", rows, gz)
+    return folder
+
+
+@pytest.fixture
+def ds(tmp_path):
+    return make_dataset(tmp_path / "mr", robots=(1, 2))
+
+
+# ------------------------------------------------------------------ loader
+def test_loads_synthetic_and_drops_robots_and_unknown_barcodes(ds):
+    rb = mrclam.load_robot(ds, 1)
+    assert rb.dropped["robot"] == 36 // 5 + (1 if 36 % 5 > 3 else 0)   # every 5th from k=3 is robot 2
+    assert rb.dropped["unknown_barcode"] == sum(1 for k in range(36) if k % 5 == 4)
+    assert set(rb.meas_subject.tolist()) <= {6, 7, 8}
+    assert rb.meas_t.size == 36 - rb.dropped["robot"] - rb.dropped["unknown_barcode"] - rb.dropped["outside_span"]
+
+
+def test_plain_and_gz_give_the_same_robot(tmp_path):
+    a = mrclam.load_robot(make_dataset(tmp_path / "a", gz=True), 1)
+    b = mrclam.load_robot(make_dataset(tmp_path / "b", gz=False), 1)
+    np.testing.assert_array_equal(a.odom_t, b.odom_t)
+    np.testing.assert_array_equal(a.truth, b.truth)
+    np.testing.assert_array_equal(a.meas_r, b.meas_r)
+
+
+def test_shared_dataset_six_loads_every_robot():
+    folder = Path("/work/shared/data/mrclam6")
+    if not folder.is_dir():
+        pytest.skip("shared Dataset 6 not present")
+    assert mrclam.robots_in(folder) == [1, 2, 3, 4, 5]
+
+
+def test_bundled_robot_counts():
+    rb = mrclam.load_robot(None, 3)
+    assert rb.meas_t.size == 4348 and rb.dropped["robot"] == 1277 and rb.dropped["unknown_barcode"] == 2
+    assert len(rb.landmarks) == 15
+
+
+def _corrupt(folder: Path, name: str, line_no: int, new_line: str):
+    p = folder / name
+    with gzip.open(p, "rt") as f:
+        lines = f.read().splitlines()
+    lines[line_no - 1] = new_line
+    with gzip.open(p, "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("name,line,new,what", [
+    ("Robot1_Odometry.dat.gz", 5, "1248444176.030 0.1", "row 3 (line 5) has 2 cells"),
+    ("Robot1_Odometry.dat.gz", 6, "1248444176.040 abc 0.1", "row 4 (line 6), column 'v': 'abc' is not a number"),
+    ("Robot1_Odometry.dat.gz", 7, "1248444176.050 nan 0.1", "row 5 (line 7), column 'v' is 'nan'"),
+    ("Robot1_Groundtruth.dat.gz", 10, "1248444175.010 0 0 0", "row 8 (line 10): time"),
+    ("Robot1_Measurement.dat.gz", 4, "1248444176.500 63 -1.0 0.1", "row 2 (line 4): range -1.0 must be > 0"),
+    ("Robot1_Measurement.dat.gz", 5, "1248444177.000 6.5 1.0 0.1", "column 'barcode': '6.5' is not an integer"),
+])
+def test_corrupt_rows_name_file_and_row(ds, name, line, new, what):
+    p = _corrupt(ds, name, line, new)
+    with pytest.raises(ValueError) as e:
+        mrclam.load_robot(ds, 1)
+    assert str(p) in str(e.value) and what in str(e.value)
+
+
+def test_truncated_gzip_names_the_file(ds):
+    p = ds / "Robot1_Groundtruth.dat.gz"
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="Robot1_Groundtruth.dat.gz: cannot be read"):
+        mrclam.load_robot(ds, 1)
+
+
+def test_truncated_last_row_names_file_and_row(ds):
+    p = ds / "Robot1_Measurement.dat.gz"
+    with gzip.open(p, "rt") as f:
+        text = f.read()
+    with gzip.open(p, "wt") as f:
+        f.write(text.rstrip("\n").rsplit(" ", 1)[0])      # last row loses its last cell
+    with pytest.raises(ValueError, match=r"Robot1_Measurement.dat.gz: row 36 \(line 38\) has 3 cells"):
+        mrclam.load_robot(ds, 1)
+
+
+def test_missing_robot_lists_robots_present(ds):
+    with pytest.raises(ValueError, match=r"no files for robot 4 .*robots present: \[1, 2\]"):
+        mrclam.load_robot(ds, 4)
+
+
+def test_folder_of_neither_layout_names_both(tmp_path):
+    (tmp_path / "x.txt").write_text("hi")
+    with pytest.raises(ValueError) as e:
+        mrclam.detect_layout(tmp_path)
+    assert "encoders.csv" in str(e.value) and "Barcodes.dat" in str(e.value)
+    assert mrclam.detect_layout(mrclam.DEFAULT_DATASET) == "mrclam"
+
+
+# ------------------------------------------------------------------ events and truth
+def test_wheel_displacement_formula():
+    ds_l, ds_r = mrclam.wheel_displacements(0.2, 0.5, 0.1, wheelbase=0.235)
+    assert ds_l == pytest.approx((0.2 - 0.5 * 0.235 / 2) * 0.1)
+    assert ds_r == pytest.approx((0.2 + 0.5 * 0.235 / 2) * 0.1)
+
+
+def test_event_stream_is_ordered_and_reproduces_the_circle(ds):
+    rb = mrclam.load_robot(ds, 1)
+    s = rb.events()
+    assert np.all(np.diff(s.t) > 0)
+    assert np.all(np.diff(s.obs_t) >= 0)
+    np.testing.assert_array_equal(s.t[s.obs_step], s.obs_t)        # each observation sits on the grid
+    # commands (0.1 m/s, 0.1 rad/s) integrated over the stream follow the true circle closely
+    poses = dead_reckoning(rb.truth_at(s.t[0]), s.ds_l, s.ds_r, rb.wheelbase)
+    err = np.hypot(*(poses[:, :2] - rb.truth_at(s.t)[:, :2]).T)
+    assert err.max() < 1e-3
+    assert s.ds_l.sum() == pytest.approx((0.1 - 0.1 * 0.235 / 2) * (s.t[-1] - s.t[0]), rel=1e-9)
+
+
+def test_truth_heading_interpolated_on_the_circle(ds):
+    rb = mrclam.load_robot(ds, 1)
+    rb.truth_t = np.array([0.0, 1.0])
+    rb.truth = np.array([[0.0, 0.0, math.radians(179)], [1.0, 2.0, math.radians(-179)]])
+    p = rb.truth_at(0.5)
+    assert abs(wrap_angle(p[2] - math.pi)) < 1e-12                # passes 180°, not 0°
+    assert p[:2] == pytest.approx([0.5, 1.0])
+    with pytest.raises(ValueError, match="inside the Vicon record"):
+        rb.truth_at(1.5)
+
+
+# ------------------------------------------------------------------ the noise fit on synthetic data
+def test_measurement_fit_recovers_known_eq10_parameters():
+    rng = np.random.default_rng(1)
+    r = rng.uniform(0.5, 6.0, 20000)
+    sig = np.maximum(0.04 * r, 0.08)
+    e = rng.normal(0, sig)
+    e[:200] += rng.choice([-1, 1], 200) * 3.0                    # 1 % gross outliers
+    fit = mrclam_fit.choose_model(r, e)
+    assert fit["model"] == "eq10_floor"
+    assert fit["k"] == pytest.approx(0.04, rel=0.05) and fit["sigma_min"] == pytest.approx(0.08, rel=0.05)
+    assert fit["outlier_fraction"] == pytest.approx(0.01, abs=0.002)
+
+
+def test_measurement_fit_prefers_constant_when_data_is_constant():
+    rng = np.random.default_rng(2)
+    phi = rng.uniform(-0.6, 0.6, 5000)
+    fit = mrclam_fit.choose_model(phi, rng.normal(0, 0.01, phi.size))
+    assert fit["model"] == "constant" and fit["sigma_min"] == pytest.approx(0.01, rel=0.05)
+
+
+def test_odometry_fit_recovers_known_k(ds):
+    rb = mrclam.load_robot(ds, 1)
+    s = rb.events()
+    rng = np.random.default_rng(3)
+    k_true = 0.3
+    # perturb each step's wheel displacements by the model's noise, then make that the truth
+    true_l = s.ds_l + rng.normal(0, k_true * np.abs(s.ds_l))
+    true_r = s.ds_r + rng.normal(0, k_true * np.abs(s.ds_r))
+    poses = dead_reckoning(rb.truth_at(s.t[0]), true_l, true_r, rb.wheelbase)
+    rb.truth_t, rb.truth = s.t.copy(), poses
+    fit = mrclam_fit.fit_odometry_k(rb, 0.25, s)
+    assert fit["k"] == pytest.approx(k_true, rel=0.1)
+
+
+# ------------------------------------------------------------------ the run and the commands
+def test_run_on_synthetic_maps_every_landmark_and_aligns(ds):
+    rb = mrclam.load_robot(ds, 1)
+    noise = dict(mrclam_run.UNTUNED_NOISE, gate_probability=0.999)
+    s = mrclam_run.summarize(mrclam_run.run_mrclam(rb, noise=noise))
+    assert s["markers_mapped"] == 3 == s["markers_total"]
+    assert s["landmark_rmse_aligned_m"] <= s["landmark_rmse_m"] + 1e-12   # alignment can only help
+
+
+JSON_KEYS = {"markers_mapped", "markers_total", "landmark_rmse_m", "landmark_rmse_aligned_m", "pose_rmse_m",
+             "pose_rmse_aligned_m", "dead_reckoning_rmse_m", "observations", "rejected", "nis_mean",
+             "pose_nees_mean", "seconds"}
+
+
+def test_run_command_json_keys(ds, tmp_path, capsys):
+    js = tmp_path / "out" / "s.json"
+    rc = mrclam_run.cli([str(ds), "--robot", "2", "--json", str(js), "--out", str(tmp_path / "fig"),
+                         "--no-progress"])
+    assert rc == 0
+    d = json.loads(js.read_text())
+    assert JSON_KEYS <= set(d)
+    assert d["robot"] == 2 and d["markers_mapped"] == 3
+    assert (tmp_path / "fig" / "run_mr_robot2.png").is_file()
+    assert "landmark RMSE" in capsys.readouterr().out
+
+
+def test_run_failure_writes_nothing(ds, tmp_path, capsys):
+    _corrupt(ds, "Robot1_Odometry.dat.gz", 5, "garbage")
+    js = tmp_path / "s.json"
+    rc = mrclam_run.cli([str(ds), "--json", str(js), "--out", str(tmp_path / "fig"), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and "row 3 (line 5)" in err[0]
+    assert not js.exists() and not any((tmp_path / "fig").glob("*.png"))
+
+
+def test_fit_noise_command_writes_a_loadable_noise_file(tmp_path, capsys):
+    src = mrclam.DEFAULT_DATASET
+    folder = tmp_path / "one"
+    folder.mkdir()
+    for name in ("Barcodes.dat", "Landmark_Groundtruth.dat", "Robot1_Odometry.dat.gz",
+                 "Robot1_Measurement.dat.gz", "Robot1_Groundtruth.dat.gz"):
+        shutil.copy(src / name, folder / name)
+    out = tmp_path / "noise.json"
+    assert cli_main(["fit-noise", str(folder), "--robot", "1", "--out", str(out)]) == 0
+    noise = mrclam_run.load_noise(out)
+    assert set(noise) == {*mrclam_run.NOISE_KEYS, "gate_probability"}
+    assert cli_main(["fit-noise", str(folder), "--robot", "3"]) == 2
+    assert "robots present: [1]" in capsys.readouterr().err
+
+
+def test_bundled_noise_file_is_what_fit_noise_gives():
+    fit = mrclam_fit.fit_noise(mrclam.load_robot(None, 3))
+    stored = json.loads((mrclam.DEFAULT_DATASET / "noise.json").read_text())
+    for key, v in stored["recommended"].items():
+        assert fit["recommended"][key] == pytest.approx(v, rel=1e-6) if v is not None else fit["recommended"][key] is None
+
+
+@pytest.mark.slow
+def test_bundled_robot_one_reaches_its_numbers():
+    """Robot 1 (not used for the fit) with the recommended noise: what data/mrclam6/README.md reports."""
+    s = mrclam_run.summarize(mrclam_run.run_mrclam(mrclam.load_robot(None, 1)))
+    assert s["markers_mapped"] == 15
+    assert s["landmark_rmse_aligned_m"] < 0.07
+    assert s["pose_rmse_aligned_m"] < s["dead_reckoning_rmse_m"] / 3
+    assert 0 < s["rejected_fraction"] < 0.05
