@@ -20,14 +20,12 @@ How the run is set up, and why:
   trajectory onto Vicon directly (the most favourable transform for it). Samples inside a Vicon gap
   longer than ``mrclam.TRUTH_GAP`` are left out of every pose number.
 
-Summary keys (also what ``--json`` writes): ``markers_mapped``, ``markers_total``, ``landmark_rmse_m``,
-``landmark_rmse_aligned_m``, ``landmark_max_error_aligned_m``, ``pose_rmse_m``, ``pose_rmse_aligned_m``,
-``heading_rmse_rad``, ``dead_reckoning_rmse_m``, ``dead_reckoning_rmse_aligned_m``, ``observations``
-(landmark measurements used, new landmarks included), ``rejected`` (by the gate), ``rejected_fraction``
-(of the re-observations), ``nis_mean`` (accepted re-observations; 2 when consistent),
-``pose_nees_mean`` (3 dof; 3 when consistent), ``seconds`` (wall time of the filter), and what the data
-needed: ``dropped`` (measurements of robots, unknown barcodes, outside the span), ``odometry_gaps``,
-``noise`` (the parameters used), ``robot``, ``dataset``.
+Summary keys (also what ``--json`` writes): those of :func:`ekfslam_edu.summary.summarize_estimate`
+(``markers_mapped``, ``markers_total``, ``landmark_rmse_m``, ``landmark_rmse_aligned_m``, ``pose_rmse_m``,
+``pose_rmse_aligned_m``, ``dead_reckoning_rmse_m``, ``observations``, ``rejected``, ``nis_mean``,
+``pose_nees_mean``, ``seconds``, …) plus what real data needs: ``rejected_fraction`` (of the
+re-observations), ``dead_reckoning_rmse_aligned_m``, ``duration_s``, ``dropped`` (measurements of robots,
+unknown barcodes, outside the span), ``odometry_gaps``, ``noise`` (the parameters used), ``robot``, ``dataset``.
 """
 
 from __future__ import annotations
@@ -44,6 +42,7 @@ from ekfslam_edu import atomic, metrics, mrclam
 from ekfslam_edu._cli import Parser, positive_int, run_command
 from ekfslam_edu.motion import dead_reckoning
 from ekfslam_edu.slam import EKFSLAM
+from ekfslam_edu.summary import summarize_estimate
 
 DEFAULT_NOISE_FILE = mrclam.DEFAULT_DATASET / "noise.json"
 NOISE_KEYS = ("k", "k_r", "k_phi", "sigma_r_min", "sigma_phi_min")
@@ -160,84 +159,52 @@ def _aligned_position_rmse(est, truth) -> float:
 
 
 def summarize(result: MrclamResult) -> dict:
-    """The numbers of a run against Vicon (keys documented in the module docstring); plain JSON types."""
+    """The numbers of a run against Vicon: :func:`ekfslam_edu.summary.summarize_estimate` (the room run's
+    summary, keys documented there and in this module's docstring) plus what real data needs."""
     robot, slam = result.robot, result.slam
     lms = slam.landmarks
-    mapped = sorted(i for i in lms if i in robot.landmarks)
-    est = np.array([lms[i] for i in mapped]).reshape(-1, 2)
-    tru = np.array([robot.landmarks[i] for i in mapped]).reshape(-1, 2)
-    if len(mapped) >= 2:
-        R, t = metrics.rigid_alignment_2d(est, tru)
-        err_al = np.hypot(*(metrics.apply_alignment_2d(R, t, est) - tru).T)
-        lm_rmse_al, lm_max_al = float(np.sqrt(np.mean(err_al ** 2))), float(err_al.max())
-    else:
-        R = t = lm_rmse_al = lm_max_al = None
-    lm_rmse = float(np.sqrt(np.mean(np.sum((est - tru) ** 2, axis=1)))) if mapped else None
     ok = result.truth_ok
-    P, T, D, C = result.poses[ok], result.truth[ok], result.dead_reckoning[ok], result.pose_covs[ok]
-    err = metrics.pose_error(P, T)
-    eig = np.linalg.eigvalsh(C)
-    usable = eig[:, 0] > 1e-9 * np.maximum(eig[:, -1], 1e-300)   # skip the exactly known start
-    Cu, eu = C[usable], err[usable]
-    nees = np.einsum("ni,ni->n", eu, np.linalg.solve(Cu, eu[..., None])[..., 0]) if usable.any() else np.array([])
     re_obs = [u for u in result.updates if not u.new_landmark]
-    nis = np.array([u.nis for u in re_obs if u.accepted], dtype=float)
     rejected = sum(1 for u in re_obs if not u.accepted)
-    return {
-        "dataset": str(robot.folder.name),
-        "robot": robot.robot,
-        "markers_mapped": len(mapped),
-        "markers_total": len(robot.landmarks),
-        "landmark_rmse_m": lm_rmse,
-        "landmark_rmse_aligned_m": lm_rmse_al,
-        "landmark_max_error_aligned_m": lm_max_al,
-        "pose_rmse_m": metrics.position_rmse(P, T),
-        "pose_rmse_aligned_m": (metrics.position_rmse(metrics.apply_alignment_2d(R, t, P), T)
-                                if R is not None else None),
-        "heading_rmse_rad": metrics.heading_rmse(P, T),
-        "dead_reckoning_rmse_m": metrics.position_rmse(D, T),
-        "dead_reckoning_rmse_aligned_m": _aligned_position_rmse(D, T),
-        "observations": len(result.updates),
-        "rejected": int(rejected),
+    s = {"source": f"MR.CLAM {robot.folder.name} robot {robot.robot}, {result.t[-1] - result.t[0]:.0f} s of "
+                   "commanded odometry",
+         "dataset": robot.folder.name, "robot": robot.robot}
+    s.update(summarize_estimate(
+        poses=result.poses[ok], pose_covs=result.pose_covs[ok], dead_reckoning=result.dead_reckoning[ok],
+        landmarks=lms, landmark_covs={i: slam.landmark_cov(i) for i in lms},
+        truth=result.truth[ok], true_landmarks=robot.landmarks,
+        nis=[u.nis for u in re_obs if u.accepted and u.nis is not None],
+        observations=len(result.updates), rejected=rejected, seconds=result.seconds))
+    s.update({
         "rejected_fraction": rejected / len(re_obs) if re_obs else 0.0,
-        "nis_mean": float(nis.mean()) if nis.size else None,
-        "pose_nees_mean": float(nees.mean()) if nees.size else None,
-        "seconds": float(result.seconds),
+        "dead_reckoning_rmse_aligned_m": _aligned_position_rmse(result.dead_reckoning[ok], result.truth[ok]),
         "duration_s": float(result.t[-1] - result.t[0]),
         "dropped": dict(robot.dropped),
         "odometry_gaps": robot.odometry_gaps,
         "noise": dict(result.noise),
-    }
+    })
+    return s
 
 
 def format_summary(s: dict) -> str:
-    def cm(x):
-        return "n/a" if x is None else f"{100 * x:.1f} cm"
+    """The room run's summary lines (:func:`ekfslam_edu.pipeline.format_summary`) plus the MR.CLAM ones."""
+    from ekfslam_edu.pipeline import format_summary as room_format   # pipeline dispatches here: import late
 
-    d, g = s["dropped"], s["odometry_gaps"]
-    nz = s["noise"]
-    gate = "no gate" if nz.get("gate_probability") is None else f"χ² gate {nz['gate_probability']}"
-    lines = [
-        f"source:            MR.CLAM {s['dataset']} robot {s['robot']}, {s['duration_s']:.0f} s "
-        f"(commanded odometry, {g['count']} command gaps > {mrclam.ODOMETRY_GAP} s, {g['total_s']:.0f} s in all)",
+    d, g, nz = s["dropped"], s["odometry_gaps"], s["noise"]
+    gate = "no gate" if nz.get("gate_probability") is None else f"χ²(2) gate {nz['gate_probability']}"
+    dra = s["dead_reckoning_rmse_aligned_m"]
+    extra = [
         f"noise:             k {nz['k']:.3g}, k_r {nz['k_r']:.3g}, k_φ {nz['k_phi']:.3g}, "
         f"σ_r,min {nz['sigma_r_min']:.3g} m, σ_φ,min {nz['sigma_phi_min']:.3g} rad, {gate}",
-        f"markers mapped:    {s['markers_mapped']} / {s['markers_total']}",
-        f"landmark RMSE:     as estimated {cm(s['landmark_rmse_m'])}   aligned {cm(s['landmark_rmse_aligned_m'])}"
-        f" (worst aligned {cm(s['landmark_max_error_aligned_m'])})",
-        f"position RMSE:     SLAM as estimated {cm(s['pose_rmse_m'])}, aligned {cm(s['pose_rmse_aligned_m'])}   "
-        f"dead reckoning {cm(s['dead_reckoning_rmse_m'])}, aligned {cm(s['dead_reckoning_rmse_aligned_m'])}",
-        f"heading RMSE:      SLAM {math.degrees(s['heading_rmse_rad']):.2f} deg",
-        f"observations:      {s['observations']} ({s['rejected']} rejected by the gate, "
-        f"{100 * s['rejected_fraction']:.1f}% of re-observations); dropped: {d['robot']} of robots, "
-        f"{d['unknown_barcode']} unknown barcodes",
-        f"NIS:               mean {s['nis_mean']:.2f} (2 for a consistent filter)" if s["nis_mean"] is not None
-        else "NIS:               n/a",
-        f"pose NEES:         mean {s['pose_nees_mean']:.2f} (3 for a consistent filter)"
-        if s["pose_nees_mean"] is not None else "pose NEES:         n/a",
-        f"time:              {s['seconds']:.1f} s elapsed",
+        f"gated:             {100 * s['rejected_fraction']:.1f}% of the re-observations rejected",
+        f"dropped:           {d['robot']} measurements of robots, {d['unknown_barcode']} of unknown barcodes, "
+        f"{d['outside_span']} outside the odometry/Vicon span",
+        f"odometry gaps:     {g['count']} command intervals > {mrclam.ODOMETRY_GAP} s ({g['total_s']:.0f} s in all, "
+        f"longest {g['longest_s']:.2f} s), bridged by holding the command",
+        f"dead reckoning:    {100 * dra:.1f} cm after aligning its own trajectory onto Vicon" if dra is not None
+        else "dead reckoning:    n/a",
     ]
-    return "\n".join(lines)
+    return room_format(s) + "\n" + "\n".join(extra)
 
 
 def plot_result(result: MrclamResult, ax=None):
@@ -285,7 +252,7 @@ def figure_bytes(result: MrclamResult) -> bytes:
     return buf.getvalue()
 
 
-def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=None, untuned=False,
+def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=None, untuned=False, gate=None,
          progress=True) -> int:
     """The ``run`` command on an MR.CLAM folder. Arguments are checked before any work; the figure and the
     JSON are written atomically and only after the run succeeded (errors propagate to the caller)."""
@@ -297,6 +264,8 @@ def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=Non
         atomic.writable_dir(json_path.parent, "--json")
     rb = mrclam.load_robot(folder, robot)
     noise = dict(UNTUNED_NOISE) if untuned else load_noise(noise_path)
+    if gate is not None:                        # --gate P overrides the noise file's gate
+        noise["gate_probability"] = float(gate)
     result = run_mrclam(rb, noise=noise, progress=progress)
     summary = summarize(result)
     png = figure_bytes(result)

@@ -30,6 +30,8 @@ from tqdm.auto import tqdm
 from ekfslam_edu import atomic, plotting
 from ekfslam_edu._cli import Parser, open_probability, run_command
 from ekfslam_edu.datasets import load_run
+from ekfslam_edu import mrclam_run
+from ekfslam_edu.mrclam import detect_layout
 from ekfslam_edu.motion import odometry_step
 from ekfslam_edu.slam import EKFSLAM, UpdateResult
 from ekfslam_edu.summary import summarize_estimate
@@ -229,7 +231,11 @@ def _main(argv) -> int:
                    help="reject re-observations beyond the χ²(2) quantile P, 0 < P < 1 (e.g. 0.999); "
                         "default no gate")
     p.add_argument("--no-progress", action="store_true")
+    mrclam_run.add_arguments(p)                 # --robot, --noise, --untuned for MR.CLAM folders
     a = p.parse_args(argv)
+    if a.path is not None and Path(a.path).is_dir() and detect_layout(a.path) == "mrclam":  # neither: names both
+        return mrclam_run.main(a.path, a.robot, a.json, a.out, a.noise, a.untuned, gate=a.gate,
+                               progress=not a.no_progress)
     # every argument is checked before the run: where the figure and the JSON will go
     out = atomic.writable_dir(a.out, "--out")
     json_path = None

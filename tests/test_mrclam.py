@@ -276,3 +276,14 @@ def test_bundled_robot_one_reaches_its_numbers():
     assert s["landmark_rmse_aligned_m"] < 0.07
     assert s["pose_rmse_aligned_m"] < s["dead_reckoning_rmse_m"] / 3
     assert 0 < s["rejected_fraction"] < 0.05
+
+
+def test_run_dispatches_mrclam_folders_and_names_both_layouts(ds, tmp_path, capsys):
+    js = tmp_path / "d.json"
+    assert cli_main(["run", str(ds), "--robot", "1", "--json", str(js), "--out", str(tmp_path), "--no-progress"]) == 0
+    assert JSON_KEYS <= set(json.loads(js.read_text()))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli_main(["run", str(empty), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "encoders.csv" in err[0] and "Barcodes.dat" in err[0]
