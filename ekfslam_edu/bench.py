@@ -10,12 +10,12 @@ Ratios, not absolute times, are what carries over to another machine.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
 from ekfslam_edu import measurement
+from ekfslam_edu._cli import Parser, nonnegative_float, positive_int
 from ekfslam_edu.slam import EKFSLAM
 from ekfslam_edu.textbook import TextbookEKFSLAM
 
@@ -50,7 +50,7 @@ def _median_time(step, min_repeats: int, min_seconds: float) -> float:
 
 def _step(f, marker_id: int):
     """One predict + one update of a known landmark, measured at its predicted value (the map size stays)."""
-    i = 3 + 2 * list(f.landmarks).index(marker_id)     # the landmark's rows, looked up once
+    i = f.index(marker_id)                              # the landmark's rows, looked up once
 
     def run():
         f.predict(0.010, 0.012)
@@ -67,7 +67,7 @@ def benchmark(sizes=DEFAULT_SIZES, seed: int = 0, min_repeats: int = 3, min_seco
         fast, book = build_filters(int(N), seed)
         n = fast.state_dim
         src, dst = fast.cov, np.empty((n, n))
-        t_copy = _median_time(lambda: np.copyto(dst, src), max(min_repeats, 20), min_seconds)
+        t_copy = _median_time(lambda dst=dst, src=src: np.copyto(dst, src), max(min_repeats, 20), min_seconds)
         t_fast = _median_time(_step(fast, N // 2), max(min_repeats, 20), min_seconds)
         t_book = _median_time(_step(book, N // 2), min_repeats, min_seconds if N <= 200 else 0.0)
         rows.append(dict(N=int(N), n=n, textbook=t_book, ekfslam=t_fast, copy=t_copy,
@@ -85,10 +85,10 @@ def format_table(rows) -> str:
 
 
 def cli(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ekfslam_edu bench", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=list(DEFAULT_SIZES), help="landmark counts N")
+    parser = Parser(prog="python -m ekfslam_edu bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=positive_int, nargs="+", default=list(DEFAULT_SIZES), help="landmark counts N")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--min-seconds", type=float, default=0.3, help="time budget per measurement")
+    parser.add_argument("--min-seconds", type=nonnegative_float, default=0.3, help="time budget per measurement")
     args = parser.parse_args(argv)
     if any(s < 1 for s in args.sizes):
         parser.error("--sizes must be positive landmark counts")

@@ -1,7 +1,6 @@
-"""Accuracy and consistency: RMSE, NEES, NIS and χ² bounds (Bar-Shalom et al., ch. 5.4).
+"""Accuracy and consistency: RMSE, NEES, NIS, χ² bounds and the consistency horizon (Bar-Shalom et al., ch. 5.4).
 
-The χ² quantiles are computed here (regularised incomplete gamma + bisection) so the package needs
-no SciPy; they match the tables to better than 1e-8.
+The χ² distribution comes from :data:`scipy.stats.chi2`.
 """
 
 from __future__ import annotations
@@ -9,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.stats import chi2 as _chi2
 
 from ekfslam_edu.geometry import wrap_angle
 
@@ -49,20 +49,36 @@ def pose_error(estimated, truth) -> np.ndarray:
     return e
 
 
-def nees(error, cov) -> float:
-    """Normalised estimation error squared ``eᵀ Σ⁻¹ e`` (χ² with dim(e) dof for a consistent filter)."""
-    error = np.asarray(error, dtype=float).reshape(-1)
+def nees(error, cov):
+    """Normalised estimation error squared ``eᵀ Σ⁻¹ e`` (χ² with dim(e) dof for a consistent filter).
+
+    ``error`` ``(..., d)`` and ``cov`` ``(..., d, d)`` may be stacks (then an array of NEES values is
+    returned, one per stack entry); a single ``(d,)`` error gives a float.
+    """
+    error = np.asarray(error, dtype=float)
     cov = np.asarray(cov, dtype=float)
+    if error.ndim == 0:
+        error = error.reshape(1)
     if not (np.all(np.isfinite(error)) and np.all(np.isfinite(cov))):
         raise ValueError("NEES/NIS: error and cov must be finite (found NaN or inf)")
-    if cov.shape != (error.size, error.size):
-        raise ValueError(f"cov must be {error.size}x{error.size}, got {cov.shape}")
+    d = error.shape[-1]
+    if cov.shape[-2:] != (d, d) or cov.shape[:-2] != error.shape[:-1]:
+        raise ValueError(f"cov must be {d}x{d} per error (error shape {error.shape}), got {cov.shape}")
     try:
         L = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
         raise ValueError("cov is not positive definite; NEES is undefined") from None
-    w = np.linalg.solve(L, error)
-    return float(w @ w)
+    w = np.linalg.solve(L, error[..., None])[..., 0]
+    out = np.sum(w * w, axis=-1)
+    return float(out) if out.ndim == 0 else out
+
+
+def pose_nees(poses, pose_covs, true_poses):
+    """Pose NEES ``eᵀ P⁻¹ e`` (3 dof) for stacks of poses ``(..., 3)`` and covariances ``(..., 3, 3)``.
+
+    The heading error is wrapped (:func:`pose_error`); raises if a covariance is not positive definite.
+    """
+    return nees(pose_error(poses, true_poses), pose_covs)
 
 
 def nis(innovation, S) -> float:
@@ -71,66 +87,20 @@ def nis(innovation, S) -> float:
 
 
 # ------------------------------------------------------------------ χ² distribution
-def _lower_regularized_gamma(a: float, x: float) -> float:
-    """P(a, x) by its series (x < a+1) or the continued fraction of Q (Numerical Recipes §6.2)."""
-    if x <= 0:
-        return 0.0
-    log_prefix = a * math.log(x) - x - math.lgamma(a)
-    if x < a + 1.0:
-        term = total = 1.0 / a
-        ap = a
-        for _ in range(10000):
-            ap += 1.0
-            term *= x / ap
-            total += term
-            if abs(term) < abs(total) * 1e-16:
-                break
-        return total * math.exp(log_prefix)
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c = 1.0 / tiny
-    d = 1.0 / b
-    h = d
-    for i in range(1, 10000):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = tiny if abs(d) < tiny else d
-        c = b + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-16:
-            break
-    return 1.0 - math.exp(log_prefix) * h
-
-
 def chi2_cdf(x: float, dof: float) -> float:
-    """Cumulative distribution of χ² with ``dof`` degrees of freedom."""
-    if dof <= 0:
+    """Cumulative distribution of χ² with ``dof`` degrees of freedom (``scipy.stats.chi2.cdf``)."""
+    if not dof > 0:
         raise ValueError(f"dof must be > 0, got {dof}")
-    return _lower_regularized_gamma(0.5 * dof, 0.5 * x)
+    return float(_chi2.cdf(x, dof))
 
 
 def chi2_ppf(probability: float, dof: float) -> float:
-    """Quantile of χ² with ``dof`` degrees of freedom (bisection on :func:`chi2_cdf`)."""
+    """Quantile of χ² with ``dof`` degrees of freedom (``scipy.stats.chi2.ppf``)."""
     if not 0.0 < probability < 1.0:
         raise ValueError(f"probability must lie in (0, 1), got {probability}")
-    if dof <= 0:
+    if not dof > 0:
         raise ValueError(f"dof must be > 0, got {dof}")
-    lo, hi = 0.0, max(1.0, dof)
-    while chi2_cdf(hi, dof) < probability:
-        hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if chi2_cdf(mid, dof) < probability:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-12 * max(1.0, hi):
-            break
-    return 0.5 * (lo + hi)
+    return float(_chi2.ppf(probability, dof))
 
 
 def chi2_bounds(dof: int, runs: int = 1, confidence: float = 0.95) -> tuple[float, float]:
@@ -157,6 +127,29 @@ def fraction_inside(values, lower, upper) -> float:
     if not np.any(ok):
         raise ValueError("fraction_inside needs at least one finite value")
     return float(np.mean((v[ok] >= lower[ok]) & (v[ok] <= upper[ok])))
+
+
+def horizon(inside, window: int = 100, min_fraction: float = 0.9, steps=None):
+    """First step at which fewer than ``min_fraction`` of the last ``window`` steps were inside their band.
+
+    ``inside`` is a boolean (or NaN-able float) array over steps; NaN entries (no data) are skipped.
+    ``steps`` names the steps (default ``1, 2, …``). Returns ``None`` if the fraction never drops —
+    so the horizon is at least ``window``.
+    """
+    x = np.asarray(inside, dtype=float)
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+        raise ValueError(f"window must be a positive integer, got {window!r}")
+    steps = np.arange(1, x.size + 1) if steps is None else np.asarray(steps)
+    if x.size < window:
+        return None
+    valid = np.isfinite(x)
+    c_in = np.concatenate([[0.0], np.cumsum(np.where(valid, x, 0.0))])
+    c_ok = np.concatenate([[0.0], np.cumsum(valid)])
+    n_in = c_in[window:] - c_in[:-window]
+    n_ok = c_ok[window:] - c_ok[:-window]
+    frac = np.divide(n_in, n_ok, out=np.ones_like(n_in), where=n_ok > 0)
+    bad = np.flatnonzero(frac < min_fraction)
+    return None if bad.size == 0 else int(steps[bad[0] + window - 1])
 
 
 def rigid_alignment_2d(source, target) -> tuple[np.ndarray, np.ndarray]:

@@ -7,13 +7,13 @@ genuine limit of the EKF, such as the long-run heading overconfidence of EKF-SLA
 
 The world
 ---------
-- **Motion** (eq. 1). The encoders report wheel displacements ``u = [Δs_r, Δs_l]`` — these are the
+- **Motion** (eq. 1). The encoders report wheel displacements ``u = [Δs_l, Δs_r]`` — these are the
   *measured* controls the filter receives. The wheels really moved ``u + w`` with
-  ``w ~ N(0, Σ_u(u))``, ``Σ_u = diag((kΔs_r)², (kΔs_l)²)``, and the true pose follows eq. 1 with the true
+  ``w ~ N(0, Σ_u(u))``, ``Σ_u = diag((kΔs_l)², (kΔs_r)²)``, and the true pose follows eq. 1 with the true
   displacements. This is precisely what :meth:`EKFSLAM.predict` assumes: it linearises about the
   reported ``u`` and evaluates ``Σ_u`` there, so the truth is drawn from the filter's own model.
 - **Landmarks**: ``n_landmarks`` points on a ring around a circular path (seeded), the same for every run.
-- **Observations** (eq. 9-10, 12): every landmark whose true range is in ``[min_range, max_range]`` and
+- **Observations** (eq. 10, 12): every landmark whose true range is in ``[min_range, max_range]`` and
   whose true bearing is within ``±fov/2`` is seen, once per step, as ``z = h(ξ, m) + v`` with
   ``v ~ N(0, Q)``, ``Q = diag(max(k_r r, σ_r,min)², max(k_φ|φ|, σ_φ,min)²)`` (eq. 10 with floors) at the
   true ``(r, φ)``. The filter evaluates ``Q`` at the measured ``z``; with the floors on the two differ by
@@ -30,7 +30,7 @@ The statistics
   updates are sequential, so a consistent filter's innovations are independent and the ``M_t`` NIS
   values of step ``t`` pooled over all runs sum to ``χ²(2 M_t)``. We report their *mean per
   observation* ``ν̄_t`` (expected 2) with the per-step bounds ``chi2_bounds(2, M_t)``.
-- **Horizon**: the first step ``t`` at which fewer than ``min_fraction`` (90 %) of the last ``window``
+- **Horizon** (:func:`metrics.horizon`): the first step ``t`` at which fewer than ``min_fraction`` (90 %) of the last ``window``
   (100) steps lie inside the band (so it is at least ``window``); ``None`` if that never happens.
 
 Reading the numbers
@@ -51,18 +51,21 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from ekfslam_edu import metrics
+from ekfslam_edu._cli import Parser, nonnegative_float, open_probability, positive_float, positive_int
 from ekfslam_edu.geometry import wrap_angle
+from ekfslam_edu.measurement import noise_std_batch, observe_batch
+from ekfslam_edu.motion import odometry_step_batch
 from ekfslam_edu.slam import EKFSLAM
 
 __all__ = [
     "WorldConfig", "World", "RunResult", "MonteCarloResult", "HARD_CONFIG",
-    "odometry_step_batch", "observe_batch", "noise_std_batch",
-    "simulate_world", "run_filter", "pose_nees", "horizon", "monte_carlo", "cli",
+    "simulate_world", "run_filter", "monte_carlo", "cli",
 ]
 
 
@@ -126,37 +129,6 @@ class WorldConfig:
 #: 2008) shows: six times the odometry noise (k = 0.03, heading σ reaching ~6°), only six landmarks
 #: (about half an observation per step) and four loops. The same world with small noise stays consistent.
 HARD_CONFIG = dict(n_steps=1000, n_landmarks=6, k=0.03)
-
-
-# ---------------------------------------------------------------------------------- vectorised models
-def odometry_step_batch(poses, ds_l, ds_r, wheelbase) -> np.ndarray:
-    """eq. 1 on arrays: ``poses`` ``(..., 3)``, wheel displacements broadcastable to ``poses[..., 0]``.
-
-    The same arithmetic as :func:`ekfslam_edu.motion.odometry_step` (no Jacobians), for the world sim.
-    """
-    poses = np.asarray(poses, dtype=float)
-    ds = 0.5 * (ds_r + ds_l)
-    dtheta = (ds_r - ds_l) / wheelbase
-    heading = poses[..., 2] + 0.5 * dtheta
-    out = np.empty(np.broadcast_shapes(poses.shape, np.shape(ds) + (3,)))
-    out[..., 0] = poses[..., 0] + ds * np.cos(heading)
-    out[..., 1] = poses[..., 1] + ds * np.sin(heading)
-    out[..., 2] = wrap_angle(poses[..., 2] + dtheta)
-    return out
-
-
-def observe_batch(poses, landmarks):
-    """eq. 12 on arrays: ``poses (..., 3)``, ``landmarks (N, 2)`` → ``r, φ`` of shape ``(..., N)``."""
-    poses = np.asarray(poses, dtype=float)[..., None, :]
-    landmarks = np.asarray(landmarks, dtype=float)
-    dx = landmarks[:, 0] - poses[..., 0]
-    dy = landmarks[:, 1] - poses[..., 1]
-    return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[..., 2])
-
-
-def noise_std_batch(r, phi, k_r, k_phi, sigma_r_min, sigma_phi_min):
-    """eq. 10 with floors on arrays: ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ|φ|, σ_φ,min)``."""
-    return np.maximum(k_r * np.asarray(r), sigma_r_min), np.maximum(k_phi * np.abs(phi), sigma_phi_min)
 
 
 # ---------------------------------------------------------------------------------- the world
@@ -288,44 +260,6 @@ def run_filter(world: World, run: int = 0, filter_kwargs: dict | None = None) ->
     return RunResult(poses, covs, np.asarray(nis_step, dtype=int), np.asarray(nis_val, dtype=float), slam)
 
 
-def pose_nees(poses, pose_covs, true_poses) -> np.ndarray:
-    """``eᵀ P⁻¹ e`` for stacks of poses ``(..., 3)`` and covariances ``(..., 3, 3)`` (heading error wrapped).
-
-    The batched form of :func:`ekfslam_edu.metrics.nees`; raises if a covariance is not positive definite.
-    """
-    e = metrics.pose_error(poses, true_poses)
-    try:
-        L = np.linalg.cholesky(pose_covs)
-    except np.linalg.LinAlgError:
-        raise ValueError("a pose covariance is not positive definite; NEES is undefined") from None
-    w = np.linalg.solve(L, e[..., None])[..., 0]
-    return np.sum(w * w, axis=-1)
-
-
-def horizon(inside, window: int = 100, min_fraction: float = 0.9, steps=None):
-    """First step at which fewer than ``min_fraction`` of the last ``window`` steps were inside.
-
-    ``inside`` is a boolean (or NaN-able float) array over steps; NaN entries (no data) are skipped.
-    ``steps`` names the steps (default ``1, 2, …``). Returns ``None`` if the fraction never drops.
-    """
-    x = np.asarray(inside, dtype=float)
-    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
-        raise ValueError(f"window must be a positive integer, got {window!r}")
-    steps = np.arange(1, x.size + 1) if steps is None else np.asarray(steps)
-    if x.size < window:
-        return None
-    valid = np.isfinite(x)
-    ins = np.where(valid, x, 0.0)
-    c_in = np.concatenate([[0.0], np.cumsum(ins)])
-    c_ok = np.concatenate([[0.0], np.cumsum(valid)])
-    n_in = c_in[window:] - c_in[:-window]
-    n_ok = c_ok[window:] - c_ok[:-window]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.where(n_ok > 0, n_in / np.maximum(n_ok, 1), 1.0)
-    bad = np.flatnonzero(frac < min_fraction)
-    return None if bad.size == 0 else int(steps[bad[0] + window - 1])
-
-
 # ---------------------------------------------------------------------------------- Monte Carlo
 @dataclass
 class MonteCarloResult:
@@ -413,13 +347,14 @@ def _nis_bounds(counts: np.ndarray, confidence: float):
 
 def monte_carlo(n_runs: int = 50, n_steps: int = 300, seed: int = 0, n_landmarks: int | None = None,
                 filter_kwargs: dict | None = None, *, confidence: float = 0.95, window: int = 100,
-                min_fraction: float = 0.9, config: WorldConfig | None = None, **world_overrides) -> MonteCarloResult:
+                min_fraction: float = 0.9, config: WorldConfig | None = None, progress: bool = False,
+                **world_overrides) -> MonteCarloResult:
     """Run the filter on ``n_runs`` seeded realisations of the world and test NEES and NIS.
 
     ``world_overrides`` change :class:`WorldConfig` fields (``k``, ``wheelbase``, ``max_range``, …);
     ``filter_kwargs`` change the *filter's* :class:`EKFSLAM` arguments only (a mismatched filter), e.g.
     ``{'k': 0.3 * 0.02}`` (overconfident odometry) or ``{'sigma_r_min': 0, 'sigma_phi_min': 0}`` (eq. 10
-    without floors).
+    without floors). ``progress`` shows a bar over the runs (a widget in a notebook).
     """
     start = time.perf_counter()
     world = simulate_world(seed, n_steps, n_landmarks, n_runs, config, **world_overrides)
@@ -430,14 +365,14 @@ def monte_carlo(n_runs: int = 50, n_steps: int = 300, seed: int = 0, n_landmarks
     covs = np.empty((R, T + 1, 3, 3))
     nis_sum = np.zeros(T + 1)
     nis_count = np.zeros(T + 1, dtype=int)
-    for j in range(R):
+    for j in tqdm(range(R), desc="monte carlo runs", unit="run", disable=not progress, leave=False):
         res = run_filter(world, j, filter_kwargs)
         poses[j], covs[j] = res.poses, res.pose_covs
         np.add.at(nis_sum, res.nis_step, res.nis)
         np.add.at(nis_count, res.nis_step, 1)
 
     truth = world.true_poses
-    nees_runs = pose_nees(poses[:, 1:], covs[:, 1:], truth[:, 1:])          # (R, T)
+    nees_runs = metrics.pose_nees(poses[:, 1:], covs[:, 1:], truth[:, 1:])          # (R, T)
     nees = nees_runs.mean(axis=0)
     lo, hi = metrics.chi2_bounds(3, R, confidence)
     nees_inside = (nees >= lo) & (nees <= hi)
@@ -463,10 +398,10 @@ def monte_carlo(n_runs: int = 50, n_steps: int = 300, seed: int = 0, n_landmarks
         window=window, min_fraction=min_fraction, steps=steps,
         nees=nees, nees_bounds=(lo, hi), nees_inside=nees_inside,
         nees_fraction=float(np.mean(nees_inside)),
-        nees_horizon=horizon(nees_inside, window, min_fraction, steps),
+        nees_horizon=metrics.horizon(nees_inside, window, min_fraction, steps),
         nis=nis, nis_count=count, nis_lower=nis_lo, nis_upper=nis_hi, nis_inside=nis_inside,
         nis_fraction=float(np.nanmean(nis_inside)) if np.any(count > 0) else float("nan"),
-        nis_horizon=horizon(nis_inside, window, min_fraction, steps),
+        nis_horizon=metrics.horizon(nis_inside, window, min_fraction, steps),
         nees_runs=nees_runs,
         pos_err=np.sqrt(pos2.mean(axis=0)), dr_pos_err=np.sqrt(dr_pos2.mean(axis=0)),
         heading_err=np.sqrt(np.mean(err[:, 1:, 2] ** 2, axis=0)),
@@ -478,23 +413,28 @@ def monte_carlo(n_runs: int = 50, n_steps: int = 300, seed: int = 0, n_landmarks
 
 # ---------------------------------------------------------------------------------- command line
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="python -m ekfslam_edu consistency",
         description="NEES/NIS of EKFSLAM over Monte Carlo runs of the pure-model simulation, with "
                     "chi-square bounds and the horizon where consistency stops holding.")
-    p.add_argument("--runs", type=int, default=50, help="Monte Carlo runs (default 50)")
-    p.add_argument("--steps", type=int, default=None, help="steps per run (default 300; 1000 with --hard)")
+    p.add_argument("--runs", type=positive_int, default=50, help="Monte Carlo runs (default 50)")
+    d, hard = WorldConfig(), replace(WorldConfig(), **HARD_CONFIG)
+    p.add_argument("--steps", type=positive_int, default=None,
+                   help=f"steps per run (default {d.n_steps}; {hard.n_steps} with --hard)")
     p.add_argument("--seed", type=int, default=0, help="seed of the world and the noise (default 0)")
-    p.add_argument("--landmarks", type=int, default=None, help="number of landmarks (default 12; 6 with --hard)")
-    p.add_argument("--k", type=float, default=None, help="odometry error growth of the world (default 0.02)")
+    p.add_argument("--landmarks", type=positive_int, default=None,
+                   help=f"number of landmarks (default {d.n_landmarks}; {hard.n_landmarks} with --hard)")
+    p.add_argument("--k", type=nonnegative_float, default=None,
+                   help=f"odometry error growth of the world (default {d.k:g}; {hard.k:g} with --hard)")
     p.add_argument("--hard", action="store_true",
                    help="the long, hard world where EKF-SLAM's heading overconfidence shows (Bailey et al. 2006)")
-    p.add_argument("--filter-k-scale", type=float, default=1.0,
+    p.add_argument("--filter-k-scale", type=positive_float, default=1.0,
                    help="scale the filter's k against the world's (< 1: overconfident odometry)")
     p.add_argument("--no-floors", action="store_true",
                    help="filter uses eq. 10 with floors 0 (the world keeps its floors)")
-    p.add_argument("--window", type=int, default=100, help="sliding window of the horizon (default 100 steps)")
-    p.add_argument("--confidence", type=float, default=0.95, help="two-sided band probability (default 0.95)")
+    p.add_argument("--window", type=positive_int, default=100, help="sliding window of the horizon (default 100 steps)")
+    p.add_argument("--confidence", type=open_probability, default=0.95, help="two-sided band probability (default 0.95)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 
 
@@ -515,7 +455,7 @@ def cli(argv=None) -> int:
     if args.no_floors:
         fk.update(sigma_r_min=0.0, sigma_phi_min=0.0)
     res = monte_carlo(args.runs, cfg.n_steps, args.seed, filter_kwargs=fk, config=cfg,
-                      confidence=args.confidence, window=args.window)
+                      confidence=args.confidence, window=args.window, progress=not args.no_progress)
     print(res.summary())
     print(f"({res.seconds:.1f} s elapsed)")
     cmd = ["python -m ekfslam_edu consistency", f"--runs {args.runs}", f"--steps {cfg.n_steps}",

@@ -72,6 +72,8 @@ def _odometry_step(pose, ds_l: float, ds_r: float, b: float):
     ds = 0.5 * (ds_r + ds_l)
     dtheta = (ds_r - ds_l) / b
     heading = theta + 0.5 * dtheta  # the chord's direction: mid-step heading
+    if not math.isfinite(heading):  # math.cos(inf) raises; a NaN pose lets the caller name the bad input
+        heading = math.nan
     c, s = math.cos(heading), math.sin(heading)
 
     new_pose = np.array([x + ds * c, y + ds * s, wrap_angle(float(theta + dtheta))])

@@ -80,6 +80,8 @@ class EKFSLAM:
 
     #: Default closest range (m) at which a new landmark is accepted (a camera cannot resolve closer).
     MIN_LANDMARK_RANGE = 0.05
+    #: Largest |φ| (rad) accepted: beyond it the float spacing of φ exceeds 1e-10 rad and the angle is noise.
+    MAX_ABS_BEARING = 1e6
 
     def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase, k, k_r, k_phi,
                  sigma_r_min=0.0, sigma_phi_min=0.0, gate_probability=None, joseph=False, capacity=16,
@@ -244,7 +246,10 @@ class EKFSLAM:
         r = finite_scalar(r, "r")
         if r <= 0:
             raise ValueError(f"r must be > 0, got {r}")
-        z = np.array([r, wrap_angle(finite_scalar(phi, "phi"))])
+        phi = finite_scalar(phi, "phi")
+        if abs(phi) > self.MAX_ABS_BEARING:
+            raise ValueError(f"phi={phi!r} is not a usable bearing: |phi| must be <= {self.MAX_ABS_BEARING:g} rad")
+        z = np.array([r, wrap_angle(phi)])
         with np.errstate(over="ignore"):
             Q = self._noise(r, float(z[1])) if Q is None else check_measurement_cov(Q)
         if not math.isfinite(Q[0, 0] + Q[1, 1]):

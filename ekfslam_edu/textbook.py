@@ -38,6 +38,7 @@ class TextbookEKFSLAM:
     """The literal full-matrix EKF-SLAM. Arguments as :class:`ekfslam_edu.slam.EKFSLAM` (no gate, no Joseph)."""
 
     MIN_LANDMARK_RANGE = 0.05
+    MAX_ABS_BEARING = 1e6
 
     def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase, k, k_r, k_phi,
                  sigma_r_min=0.0, sigma_phi_min=0.0, min_landmark_range=MIN_LANDMARK_RANGE):
@@ -122,8 +123,8 @@ class TextbookEKFSLAM:
         mean = self._mean + F_x.T @ delta                                # eq. 5
         mean[2] = wrap_angle(float(mean[2]))
         G_t = np.eye(n) + F_x.T @ (G_xi - np.eye(3)) @ F_x               # eq. 7
-        R_t = G_u @ sigma_u @ G_u.T                                     # eq. 8: G_u Σ_u G_uᵀ
         with np.errstate(over="ignore", invalid="ignore"):
+            R_t = G_u @ sigma_u @ G_u.T                                 # eq. 8: G_u Σ_u G_uᵀ
             cov = G_t @ self._cov @ G_t.T + F_x.T @ R_t @ F_x           # eq. 6
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
             raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
@@ -136,7 +137,10 @@ class TextbookEKFSLAM:
         r = finite_scalar(r, "r")
         if r <= 0:
             raise ValueError(f"r must be > 0, got {r}")
-        phi = wrap_angle(finite_scalar(phi, "phi"))
+        phi = finite_scalar(phi, "phi")
+        if abs(phi) > self.MAX_ABS_BEARING:
+            raise ValueError(f"phi={phi!r} is not a usable bearing: |phi| must be <= {self.MAX_ABS_BEARING:g} rad")
+        phi = wrap_angle(phi)
         with np.errstate(over="ignore"):
             if Q is None:       # eq. 10 at the wrapped bearing
                 Q = measurement.measurement_noise(r, phi, self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)

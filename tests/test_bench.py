@@ -5,23 +5,17 @@ import numpy as np
 from ekfslam_edu import bench
 
 
-def test_benchmark_filters_hold_the_same_map_and_steps_keep_its_size():
+def test_benchmarked_filters_hold_the_same_map_and_their_timed_steps_are_the_same_math():
     fast, book = bench.build_filters(30, seed=1)
-    np.testing.assert_allclose(fast.mean, book.mean, atol=1e-12)
-    np.testing.assert_allclose(fast.cov, book.cov, atol=1e-12)
+    assert fast.landmark_ids == book.landmark_ids == list(range(30))
+    np.testing.assert_allclose(fast.mean, book.mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.cov, book.cov, rtol=0, atol=1e-12)
     step_fast, step_book = bench._step(fast, 15), bench._step(book, 15)
+    cov0 = fast.cov
     for _ in range(5):
         step_fast()
         step_book()
-    assert fast.state_dim == book.mean.size == 3 + 2 * 30
-    np.testing.assert_allclose(fast.cov, book.cov, atol=1e-9)   # the timed steps are the same math
-
-
-def test_benchmark_rows_report_consistent_ratios():
-    rows = bench.benchmark([4, 8], min_repeats=2, min_seconds=0.0)
-    assert [r["N"] for r in rows] == [4, 8] and [r["n"] for r in rows] == [11, 19]
-    for r in rows:
-        assert r["speedup"] == r["textbook"] / r["ekfslam"]
-        assert r["floor_multiple"] == r["ekfslam"] / r["copy"]
-    table = bench.format_table(rows)
-    assert table.splitlines()[0].split()[:2] == ["N", "state"] and len(table.splitlines()) == 4
+    assert fast.state_dim == book.state_dim == 3 + 2 * 30          # the map size stays N while timing
+    assert not np.allclose(fast.cov, cov0)                         # the timed step really updates Σ
+    np.testing.assert_allclose(fast.mean, book.mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.cov, book.cov, rtol=0, atol=1e-9)

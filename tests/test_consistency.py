@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from ekfslam_edu import EKFSLAM, measurement, metrics, motion
 from ekfslam_edu import monte_carlo as mc
@@ -25,15 +26,45 @@ def baseline():
 
 
 # ------------------------------------------------------------------------------- the acceptance test
-def test_acceptance_nees_and_nis_inside_their_95_percent_bounds(baseline):
+SEEDS = range(20)
+# The averaged NEES is strongly correlated in time (monte_carlo's docstring), so a correct filter fails the
+# 90 % criterion on some seeds by chance. The claim tested: it passes with probability >= 0.75. Under
+# that claim, fewer than 10 passes in 20 seeds has probability 0.4 % (binomial); a filter that passed
+# with probability 0.5 or more would show 4 or fewer passes with probability 0.6 %.
+MIN_PASSES = int(scipy.stats.binom.ppf(0.01, len(SEEDS), 0.75))          # 10
+MAX_PASSES_MISMATCHED = int(scipy.stats.binom.ppf(0.01, len(SEEDS), 0.5)) - 1   # 4
+
+
+@pytest.mark.slow
+def test_acceptance_a_correct_filter_passes_on_most_seeds():
+    results = [mc.monte_carlo(n_runs=50, n_steps=300, seed=s) for s in SEEDS]
+    passes = sum(r.passed for r in results)
+    print(f"\ncorrect filter: consistent on {passes} of {len(SEEDS)} seeds (50 runs x 300 steps each)")
+    assert passes >= MIN_PASSES, [r.summary() for r in results if not r.passed]
+    # pooled over seeds the averages sit where χ² puts them: 3 per pose, 2 per observation
+    assert abs(np.mean([np.mean(r.nees) for r in results]) - 3.0) < 0.15
+    assert abs(np.mean([np.nanmean(r.nis) for r in results]) - 2.0) < 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, filter_kwargs", [
+    ("k x 0.3", {"k": 0.3 * mc.WorldConfig().k}),
+    ("eq. 10 with floors 0", {"sigma_r_min": 0.0, "sigma_phi_min": 0.0}),
+])
+def test_mismatched_filters_fail_on_most_seeds(name, filter_kwargs):
+    passes = sum(mc.monte_carlo(n_runs=20, n_steps=150, seed=s, filter_kwargs=filter_kwargs).passed for s in SEEDS)
+    print(f"\n{name}: consistent on {passes} of {len(SEEDS)} seeds")
+    assert passes <= MAX_PASSES_MISMATCHED
+
+
+def test_baseline_statistics_are_the_textbook_ones(baseline):
     res = baseline
     print("\n" + res.summary())
     lo, hi = metrics.chi2_bounds(3, 50, 0.95)
     assert res.nees_bounds == pytest.approx((lo, hi))
     assert res.nees.shape == (300,) and res.n_runs == 50
-    assert res.nees_fraction >= 0.9, res.summary()
-    assert res.nis_fraction >= 0.9, res.summary()
-    assert res.passed
+    assert res.nees_fraction == pytest.approx(np.mean((res.nees >= lo) & (res.nees <= hi)))
+    assert res.passed == (res.nees_fraction >= 0.9 and res.nis_fraction >= 0.9)
     # the averages themselves sit where χ² puts them: 3 for a pose, 2 per observation
     assert 2.7 < float(np.mean(res.nees)) < 3.3
     assert 1.9 < float(np.nanmean(res.nis)) < 2.1
@@ -94,9 +125,10 @@ def test_nees_of_a_known_gaussian_has_the_chi2_mean_and_band():
     assert abs(vals.mean() - 3.0) < 4 * math.sqrt(6.0 / vals.size)
     lo, hi = metrics.chi2_bounds(3, 1, 0.95)
     assert 0.93 < metrics.fraction_inside(vals, lo, hi) < 0.97
-    # the batched NEES of the Monte Carlo module is the same number
-    batched = mc.pose_nees(e, np.broadcast_to(P, (e.shape[0], 3, 3)), np.zeros_like(e))
+    # the batched NEES (one function for one pose or a stack) is the same number
+    batched = metrics.pose_nees(e, np.broadcast_to(P, (e.shape[0], 3, 3)), np.zeros_like(e))
     np.testing.assert_allclose(batched, vals, rtol=1e-10)
+    np.testing.assert_allclose(metrics.nees(e, np.broadcast_to(P, (e.shape[0], 3, 3))), vals, rtol=1e-10)
 
 
 def test_single_step_filter_nees_and_nis_match_chi2_means():
@@ -141,17 +173,17 @@ def test_chi2_bounds_of_the_average_shrink_like_one_over_sqrt_runs():
 
 def test_horizon_is_the_first_step_whose_trailing_window_drops_below_90_percent():
     inside = np.ones(200, dtype=bool)
-    assert mc.horizon(inside, window=50) is None
+    assert metrics.horizon(inside, window=50) is None
     inside[120:] = False                            # consistency lost at step 121 (1-based)
     # the trailing window ending at step s holds s-120 bad steps; 6 of 50 first drops below 90 %
-    assert mc.horizon(inside, window=50) == 126
+    assert metrics.horizon(inside, window=50) == 126
     scattered = np.ones(200, dtype=bool)
     scattered[::25] = False                         # 2 of 50 outside everywhere: still consistent
-    assert mc.horizon(scattered, window=50) is None
+    assert metrics.horizon(scattered, window=50) is None
     with_gaps = np.ones(100)
     with_gaps[::2] = np.nan                         # steps without data are skipped, not counted as bad
-    assert mc.horizon(with_gaps, window=20) is None
-    assert mc.horizon(np.ones(10, dtype=bool), window=50) is None
+    assert metrics.horizon(with_gaps, window=20) is None
+    assert metrics.horizon(np.ones(10, dtype=bool), window=50) is None
 
 
 # ------------------------------------------------------------------------------- the world is the filter's model
@@ -160,12 +192,12 @@ def test_vectorised_models_equal_the_package_models():
     poses = np.column_stack([rng.uniform(-2, 2, 20), rng.uniform(-2, 2, 20), rng.uniform(-np.pi, np.pi, 20)])
     poses[0, 2] = np.pi - 1e-3
     ds_l, ds_r = rng.uniform(-0.1, 0.1, 20), rng.uniform(-0.1, 0.1, 20)
-    batch = mc.odometry_step_batch(poses, ds_l, ds_r, 0.2)
+    batch = motion.odometry_step_batch(poses, ds_l, ds_r, 0.2)
     for i in range(20):
         np.testing.assert_allclose(batch[i], motion.odometry_step(poses[i], ds_l[i], ds_r[i], 0.2)[0], atol=1e-12)
     lms = rng.uniform(-3, 3, (5, 2))
-    r, phi = mc.observe_batch(poses, lms)
-    s_r, s_phi = mc.noise_std_batch(r, phi, 0.02, 0.05, 0.01, 0.02)
+    r, phi = measurement.observe_batch(poses, lms)
+    s_r, s_phi = measurement.noise_std_batch(r, phi, 0.02, 0.05, 0.01, 0.02)
     for i in range(20):
         for j in range(5):
             z = measurement.observe(poses[i], lms[j])[0]
@@ -179,7 +211,7 @@ def test_world_truth_is_drawn_from_the_filters_noise_model():
     w = mc.simulate_world(seed=5, n_steps=200, n_runs=30)
     cfg = w.config
     assert w.true_poses.shape == (30, 201, 3) and w.seen.shape == (30, 200, cfg.n_landmarks)
-    # true wheel displacements = measured + N(0, diag((kΔs_r)², (kΔs_l)²))
+    # true wheel displacements = measured + N(0, diag((kΔs_l)², (kΔs_r)²))
     white = (w.true_controls - w.controls) / (cfg.k * np.abs(w.controls))
     assert abs(white.mean()) < 0.02 and abs(white.std() - 1.0) < 0.02
     # the truth moves by eq. 1 with the true displacements
@@ -189,8 +221,8 @@ def test_world_truth_is_drawn_from_the_filters_noise_model():
         motion.odometry_step(w.true_poses[j, t], w.true_controls[j, t, 0], w.true_controls[j, t, 1], cfg.wheelbase)[0],
         atol=1e-12)
     # observations: h(truth) + N(0, Q(truth)), only inside range and field of view
-    r, phi = mc.observe_batch(w.true_poses[:, 1:], w.landmarks)
-    s_r, s_phi = mc.noise_std_batch(r, phi, cfg.k_r, cfg.k_phi, cfg.sigma_r_min, cfg.sigma_phi_min)
+    r, phi = measurement.observe_batch(w.true_poses[:, 1:], w.landmarks)
+    s_r, s_phi = measurement.noise_std_batch(r, phi, cfg.k_r, cfg.k_phi, cfg.sigma_r_min, cfg.sigma_phi_min)
     nr = (w.z[..., 0] - r)[w.seen] / s_r[w.seen]
     nphi = wrap_angle(w.z[..., 1] - phi)[w.seen] / s_phi[w.seen]
     assert nr.size > 3000
@@ -224,13 +256,22 @@ def test_bad_configuration_is_rejected():
     with pytest.raises(ValueError, match="n_runs"):
         mc.simulate_world(0, n_steps=5, n_runs=0)
     with pytest.raises(ValueError, match="window"):
-        mc.horizon(np.ones(5, dtype=bool), window=0)
+        metrics.horizon(np.ones(5, dtype=bool), window=0)
+
+
+def test_cli_documented_defaults_are_the_world_config():
+    helps = {a.dest: a.help for a in mc._parser()._actions}
+    cfg, hard = mc.WorldConfig(), mc.WorldConfig(**mc.HARD_CONFIG)
+    assert f"default {cfg.k:g};" in helps["k"] and f"{hard.k:g} with --hard" in helps["k"]
+    assert f"default {cfg.n_steps};" in helps["steps"] and f"{hard.n_steps} with --hard" in helps["steps"]
+    assert f"default {cfg.n_landmarks};" in helps["landmarks"]
 
 
 def test_cli_prints_fractions_horizon_and_how_to_rerun(capsys):
-    code = mc.cli(["--runs", "5", "--steps", "60", "--seed", "3"])
+    code = mc.cli(["--runs", "5", "--steps", "60", "--seed", "3", "--no-progress"])
     out = capsys.readouterr().out
-    assert code in (0, 1)
+    verdict = "consistent (both >= 90%): " + ("yes" if code == 0 else "NO")
+    assert code in (0, 1) and verdict in out                 # the exit status is the printed verdict
     assert "inside on" in out and "horizon" in out
     assert "rerun: python -m ekfslam_edu consistency --runs 5 --steps 60 --seed 3" in out
     assert mc.cli(["--runs", "5", "--steps", "60", "--filter-k-scale", "0.3"]) == 1
@@ -281,6 +322,7 @@ def test_ch07_chi2_bounds_check_names_typical_mistakes(wrong, hint):
 
 
 # ------------------------------------------------------------------------------- the known long-run inconsistency
+@pytest.mark.slow
 def test_long_run_ekf_slam_becomes_overconfident_and_nis_does_not_notice():
     """Bailey et al. 2006, Huang et al. 2008: with large heading uncertainty and many loops the EKF's
     linearisation gains information it does not have; the NEES climbs out of its band for good."""

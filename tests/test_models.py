@@ -149,7 +149,7 @@ def test_dead_reckoning_matches_repeated_steps():
     ds_l, ds_r = rng.uniform(0, 0.05, 50), rng.uniform(0, 0.05, 50)
     poses = motion.dead_reckoning((0.0, 0.0, 0.0), ds_l, ds_r, B)
     p = np.zeros(3)
-    for a, b in zip(ds_l, ds_r):
+    for a, b in zip(ds_l, ds_r, strict=True):
         p = motion.odometry_step(p, a, b, B)[0]
     np.testing.assert_allclose(poses[-1], p, atol=1e-12)
     assert poses.shape == (51, 3)

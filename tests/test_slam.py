@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from ekfslam_edu import EKFSLAM, measurement, metrics, motion
 from ekfslam_edu.slam import chi2_gate_2dof
@@ -37,7 +38,7 @@ def drive(filters, seed=0, steps=500, n_landmarks=25, obs_per_step=3, max_range=
             if z[0] > max_range:
                 continue
             r, phi = z[0] + rng.normal(0, 0.01), z[1] + rng.normal(0, 0.01)
-            for f, out in zip(filters, results):
+            for f, out in zip(filters, results, strict=True):
                 out.append(f.update(int(mid), r, phi))
     return results
 
@@ -50,7 +51,7 @@ def test_efficient_filter_equals_textbook_equations_500_steps_25_landmarks():
     np.testing.assert_allclose(fast.mean, book.mean, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.cov, book.cov, rtol=0, atol=1e-9)
     # the per-update records agree too
-    for a, b in zip(fast_res, book_res):
+    for a, b in zip(fast_res, book_res, strict=True):
         assert a.new_landmark == b.new_landmark
         if not a.new_landmark:
             np.testing.assert_allclose(a.innovation, b.innovation, atol=1e-9)
@@ -155,7 +156,8 @@ def test_gate_rejects_outliers_and_leaves_state_unchanged():
     z_hat, _ = measurement.observe(f.pose, f.landmarks[3])
     good = f.update(3, z_hat[0] + 0.005, z_hat[1])
     assert good.accepted and good.nis < chi2_gate_2dof(0.999)
-    assert chi2_gate_2dof(0.95) == pytest.approx(metrics.chi2_ppf(0.95, 2), rel=1e-9)
+    for p in (0.5, 0.9, 0.95, 0.999, 1 - 1e-9):     # the closed form −2 ln(1 − p) is SciPy's χ²(2) quantile
+        assert chi2_gate_2dof(p) == pytest.approx(scipy.stats.chi2.ppf(p, 2), rel=1e-12)
 
 
 def test_update_reduces_uncertainty_and_moves_toward_the_measurement():
@@ -259,3 +261,102 @@ def test_views_are_copies():
     f.cov[:] = 99.0
     f.landmarks[1][:] = 99.0
     assert not np.any(f.mean == 99.0) and not np.any(f.cov == 99.0)
+
+
+# ------------------------------------------------------------------ issue 9: never commit a non-finite state
+def assert_unchanged(f, mu, P, ids):
+    assert f.mean.tobytes() == mu.tobytes() and f.cov.tobytes() == P.tobytes(), "state changed"
+    assert f.landmark_ids == ids
+
+
+@pytest.mark.parametrize("params, call, match", [
+    ({}, lambda f: f.predict(1e100, 1e100), "ds_l"),                       # Σ_u and G_u overflow
+    ({"k": 1e200}, lambda f: f.predict(0.05, 0.06), "k=1e"),                # (kΔs)² overflows
+    ({"wheelbase": 1e-320}, lambda f: f.predict(0.05, 0.06), "wheelbase"),  # Δθ = Δs/b is inf
+    ({"k_r": 1e200}, lambda f: f.update(1, 1.0, 0.3), "k_r"),               # Q of a re-observation overflows
+    ({"k_r": 1e200}, lambda f: f.update(9, 1.0, 0.3), "k_r"),               # … and of a new landmark
+    ({}, lambda f: f.update(1, 1.0, 1e300), "phi"),                         # a bearing with no digits left
+    ({}, lambda f: f.update(9, 1e300, 0.1), "r=1e"),                        # the new landmark overflows
+])
+@pytest.mark.parametrize("cls", [EKFSLAM, TextbookEKFSLAM])
+def test_overflowing_input_is_named_and_state_bit_identical(cls, params, call, match):
+    f = cls(pose_cov=np.eye(3) * 1e-3, **PARAMS)
+    f.update(1, 1.0, 0.3)
+    f.predict(0.05, 0.06)
+    for name, value in params.items():        # the extreme constant, on a filter that already has a map
+        setattr(f, name, value)
+    mu, P, ids = f.mean, f.cov, f.landmark_ids
+    with pytest.raises(ValueError, match=match):
+        call(f)
+    assert_unchanged(f, mu, P, ids)
+
+
+@pytest.mark.parametrize("params", [{"k": 1e200}, {"wheelbase": 1e-320}, {"k_r": 1e200}])
+def test_extreme_but_finite_constants_are_accepted_and_fail_named_on_use(params):
+    f = EKFSLAM(**{**PARAMS, **params})                        # finite and positive: a valid constructor call
+    with pytest.raises(ValueError, match=next(iter(params))):
+        f.predict(0.05, 0.06) if "k_r" not in params else f.update(1, 1.0, 0.3)
+    assert f.state_dim == 3 and np.array_equal(f.pose, np.zeros(3))
+
+
+@pytest.mark.parametrize("cls", [EKFSLAM, TextbookEKFSLAM])
+def test_huge_initial_covariance_is_rejected_not_stored_as_inf(cls):
+    with pytest.raises(ValueError, match="pose_cov"):
+        cls(pose_cov=1.7e308 * np.eye(3), **PARAMS)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(pose=("0", 0.0, 0.0)), "pose"),
+    (dict(pose=(True, 0.0, 0.0)), "pose"),
+    (dict(pose=(0.0, 0.0, 1j)), "pose"),
+    (dict(pose=np.array([0.0, 0.0, 1j])), "pose"),
+    (dict(pose_cov=[[1e-3, 0, 0], [0, 1e-3, 0], [0, 0, True]]), "pose_cov"),
+    (dict(pose_cov=np.eye(3).astype(str)), "pose_cov"),
+    (dict(joseph="no"), "joseph"),
+    (dict(joseph=1), "joseph"),
+    (dict(k=1 + 0j), "k"),
+])
+def test_non_numeric_contents_and_non_bool_flags_are_type_errors(kwargs, match):
+    with pytest.raises(TypeError, match=match):
+        EKFSLAM(**{**PARAMS, **kwargs})
+
+
+@pytest.mark.parametrize("Q", [[[1e-3, 0], [0, True]], [[1e-3, 0], [0, "1e-3"]], np.eye(2) * (1e-3 + 0j)])
+def test_non_numeric_Q_is_a_type_error_and_state_unchanged(Q):
+    f = mapped_filter()
+    mu, P, ids = f.mean, f.cov, f.landmark_ids
+    with pytest.raises(TypeError, match="Q"):
+        f.update(1, 1.0, 0.3, Q=Q)
+    assert_unchanged(f, mu, P, ids)
+
+
+@pytest.mark.parametrize("cls", [EKFSLAM, TextbookEKFSLAM])
+def test_new_landmark_closer_than_the_minimum_range_is_rejected(cls):
+    f = cls(pose_cov=np.eye(3) * 1e-3, **PARAMS)
+    f.update(1, 1.0, 0.3)
+    mu, P, ids = f.mean, f.cov, f.landmark_ids
+    r = 0.5 * cls.MIN_LANDMARK_RANGE
+    with pytest.raises(ValueError, match="min_landmark_range"):
+        f.update(2, r, 0.1)
+    assert_unchanged(f, mu, P, ids)
+    near = cls(pose_cov=np.eye(3) * 1e-3, min_landmark_range=0.1 * r, **PARAMS)
+    assert near.update(2, r, 0.1).new_landmark                  # the limit is the constructor's to set
+    with pytest.raises(ValueError, match="min_landmark_range"):
+        cls(min_landmark_range=0.0, **PARAMS)
+
+
+@pytest.mark.parametrize("cls", [EKFSLAM, TextbookEKFSLAM])
+def test_bearing_and_the_same_bearing_plus_a_turn_give_the_same_state(cls):
+    """eq. 10's σ_φ = k_φ|φ| is taken at the wrapped φ: −0.3 and −0.3 + 2π are one direction."""
+    runs = []
+    for turn in (0.0, 2 * np.pi, -4 * np.pi):
+        f = cls(pose_cov=np.eye(3) * 1e-3, **{**PARAMS, "sigma_phi_min": 0.0})
+        f.update(1, 1.5, -0.3 + turn)                           # a new landmark (eq. 17-20)
+        f.predict(0.05, 0.06)
+        res = f.update(1, 1.45, -0.32 + turn)                   # a re-observation (eq. 14-15)
+        runs.append((f.mean, f.cov, res.S))
+    for mean, cov, S in runs[1:]:
+        np.testing.assert_allclose(mean, runs[0][0], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(cov, runs[0][1], rtol=1e-9, atol=1e-18)
+        np.testing.assert_allclose(S, runs[0][2], rtol=1e-9)
+    assert runs[0][2][1, 1] > 0.05 ** 2 * 0.3 ** 2 * 0.9        # σ_φ from |φ| ≈ 0.3, not from |φ + 2π|
