@@ -9,6 +9,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+from ekfslam_edu._cli import EXIT_BAD_INPUT, run_command
+
 COMMANDS = {
     "run": ("ekfslam_edu.pipeline", "EKF-SLAM on a recorded run: frames → ArUco → filter, summary and figure"),
     "simulate": ("ekfslam_edu.simulate", "regenerate a recorded run (the bundled data/room is seed 0)"),
@@ -27,16 +29,19 @@ def usage() -> str:
 
 
 def main(argv=None) -> int:
+    """Dispatch to the command's ``cli``. Every failure is one ``error: <file or argument>: <what>`` line on
+    stderr and a non-zero exit (2 for bad input, 130 after Ctrl-C), never a traceback for bad input."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
-        print(f"unknown command {name!r}\n\n{usage()}", file=sys.stderr)
-        return 2
+        print(f"error: {name}: unknown command (commands: {', '.join(COMMANDS)}; "
+              "python -m ekfslam_edu --help lists them)", file=sys.stderr)
+        return EXIT_BAD_INPUT
     module = importlib.import_module(COMMANDS[name][0])
-    return int(module.cli(rest) or 0)
+    return run_command(module.cli, rest)
 
 
 if __name__ == "__main__":
