@@ -25,6 +25,10 @@ The API a chapter module uses (chapters 08 and 09 too)
     hint of that exercise on each call (the first general, the last nearly the answer; at least three
     per exercise), ``hint()`` lists the exercises, ``hint("observe", reset=True)`` starts over.
 
+``solved(func)``
+    Whether ``func`` passed its check earlier in the session: a later cell that runs the learner's
+    function guards it with ``if solved(my_x):`` and otherwise uses the package.
+
 ``call(func, *args, name=...)``
     Calls the learner's function: ``NotImplementedError`` → "not solved yet"; any other exception →
     :class:`ExerciseFailed` naming the exception, the line of the learner's code that raised it and the
@@ -171,6 +175,15 @@ def _earlier_problem(func) -> str | None:
         if ok is None:
             return f"{_name_of(func)} calls {n}, which is not solved yet ({exercise!r}): solve that one first"
     return None
+
+
+def solved(func) -> bool:
+    """Whether ``func`` passed its exercise's check earlier in this session (a notebook guards later code that
+    runs the learner's function with it: ``if solved(my_slam_loop): ...``)."""
+    try:
+        return func in _outcomes and _outcomes[func][1] is True
+    except TypeError:
+        return False
 
 
 def _name_of(func) -> str:

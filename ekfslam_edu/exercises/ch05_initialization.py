@@ -62,6 +62,11 @@ def check_inverse_observe(func) -> None:
     passed(f"inverse_observe matches eq. 17-19 on {len(cases)} seeded cases")
 
 
+def reference_augment(mean, cov, r, phi, Q):
+    """The package's answer to the augment exercise: the literal filter adding a landmark (eq. 17-20)."""
+    return _reference_augment(mean, cov, r, phi, Q)
+
+
 def _reference_augment(mean, cov, r, phi, Q):
     f = textbook.TextbookEKFSLAM.from_state(mean, cov, range((mean.size - 3) // 2),
                                             wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
