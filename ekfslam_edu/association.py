@@ -355,6 +355,9 @@ class _GeometricAssociation(Association):
         self.gate = chi2_threshold(self.gate_probability, 2)
         # default α: well beyond the gate, so an observation just outside it is rejected, not mapped twice
         self.alpha = chi2_threshold(1 - 1e-6, 2) if alpha is None else nonnegative_scalar(alpha, "alpha")
+        # a pairing needs d² within the gate and within α: with α below the gate, Table 10.2's rule
+        # (new whenever the best d² exceeds α) takes precedence
+        self.match_gate = min(self.gate, self.alpha)
         if isinstance(quality, str) and quality == "default":
             quality = LandmarkQuality()
         super().__init__(quality, first_new_id)
@@ -369,7 +372,7 @@ class NearestNeighbour(_GeometricAssociation):
     """Maximum-likelihood association with a χ²(2) gate and a new-landmark threshold α (Table 10.2).
 
     For each observation the landmark with the smallest Mahalanobis distance ``d²`` wins if
-    ``d² ≤ gate``; otherwise it is a new landmark when ``d² > α`` and rejected when not. Within one
+    ``d² ≤ min(gate, α)``; otherwise it is a new landmark when ``d² > α`` and rejected when not. Within one
     frame a landmark is given to at most one observation (the closest pairs first), since one marker
     yields one detection per frame.
 
@@ -395,7 +398,7 @@ class NearestNeighbour(_GeometricAssociation):
         if d2.size:
             for flat in np.argsort(d2, axis=None):          # greedy: the most compatible pairs first
                 i, j = divmod(int(flat), d2.shape[1])
-                if d2[i, j] > self.gate:
+                if d2[i, j] > self.match_gate:
                     break
                 if target[i] is None and j not in taken:
                     target[i] = pred.ids[j]
@@ -486,7 +489,7 @@ class JCBB(_GeometricAssociation):
     def associate(self, slam, observations) -> list[Decision]:
         z, Q = _observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
-        pairing, _, d2, self.last_nodes = jcbb(pred, z, Q, self.gate, self.joint_probability)
+        pairing, _, d2, self.last_nodes = jcbb(pred, z, Q, self.match_gate, self.joint_probability)
         return [Decision(pred.ids[j] if j is not None else self._unpaired(d2[i]), float(z[i, 0]), float(z[i, 1]))
                 for i, j in enumerate(pairing)]
 
@@ -682,3 +685,25 @@ def replay(slam, association: Association, events) -> Replay:
             raise ValueError(f"events: unknown event kind {kind!r}")
     association.finish(slam)
     return Replay(slam, np.array(poses).reshape(-1, 3), log, nodes)
+
+
+def stream_events(stream, subjects=None):
+    """The events of an MR.CLAM robot's :class:`ekfslam_edu.mrclam.EventStream`: step ``j`` predicts,
+    the measurements at one grid time form one frame (``subjects`` replaces the ids handed to the
+    associator, e.g. misread ones; the true ids are always ``stream.obs_subject``), the pose is recorded
+    after every grid time (``len(stream.t)`` poses, like :func:`ekfslam_edu.mrclam_run.run_mrclam`)."""
+    true = np.asarray(stream.obs_subject).tolist()
+    given = true if subjects is None else [int(s) for s in subjects]
+    rr, ph = np.asarray(stream.obs_r).tolist(), np.asarray(stream.obs_phi).tolist()
+    obs_step = np.asarray(stream.obs_step)
+    ds_l, ds_r = np.asarray(stream.ds_l).tolist(), np.asarray(stream.ds_r).tolist()
+    j, n_obs = 0, obs_step.size
+    for i in range(np.asarray(stream.t).size):
+        if i > 0:
+            yield PREDICT, ds_l[i - 1], ds_r[i - 1]
+        if j < n_obs and obs_step[j] == i:
+            k = j
+            while j < n_obs and obs_step[j] == i:
+                j += 1
+            yield FRAME, [(given[m], rr[m], ph[m]) for m in range(k, j)], true[k:j]
+        yield POSE,

@@ -1,0 +1,288 @@
+"""Data association: JCBB against brute force, the NN gate, the quality rule, validation, the room run."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from ekfslam_edu import association as A
+from ekfslam_edu import measurement
+from ekfslam_edu.slam import EKFSLAM
+
+NOISE = dict(wheelbase=0.3, k=0.05, k_r=0.02, k_phi=0.02, sigma_r_min=0.02, sigma_phi_min=0.01)
+
+
+def small_map(rng, n_landmarks, pose_sigma=(0.05, 0.05, 0.03)):
+    """A filter with ``n_landmarks`` mapped in a tight cluster ahead and an uncertain, correlated pose."""
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag(np.square(pose_sigma)), **NOISE)
+    for mid in range(n_landmarks):
+        x, y = np.array([2.0, 0.0]) + rng.normal(0.0, 0.25, 2)
+        slam.update(mid, float(np.hypot(x, y)), float(np.arctan2(y, x)))
+    slam.predict(0.05, 0.07)                        # correlate pose and map a little more
+    return slam
+
+
+def frame_near(rng, slam, n_obs, spread=0.15):
+    """Observations near random landmarks (some far off): ambiguous on purpose."""
+    pose = slam.pose
+    lms = list(slam.landmarks.values())
+    out = []
+    for _ in range(n_obs):
+        m = lms[int(rng.integers(len(lms)))] + rng.normal(0.0, spread, 2)
+        z, _ = measurement.observe(pose, m)
+        out.append((0, float(z[0]), float(z[1])))
+    return out
+
+
+def brute_force(pred, z, Q, gate, joint_probability):
+    """Every hypothesis (each observation → a distinct landmark or none) checked directly."""
+    M, N = z.shape[0], len(pred.ids)
+    d2 = pred.mahalanobis(z, Q)
+    best_k, best_nis, best = 0, 0.0, [None] * M
+    for hyp in itertools.product(*[[None, *range(N)] for _ in range(M)]):
+        used = [j for j in hyp if j is not None]
+        if len(used) != len(set(used)):
+            continue
+        pairs = [(i, j) for i, j in enumerate(hyp) if j is not None]
+        if any(d2[i, j] > gate for i, j in pairs):
+            continue
+        k = len(pairs)
+        nis = pred.joint_nis(pairs, z, Q)
+        if k and nis > A.chi2_threshold(joint_probability, 2 * k):
+            continue
+        if k > best_k or (k == best_k and k and nis < best_nis):
+            best_k, best_nis, best = k, nis, list(hyp)
+    return best, best_k, best_nis
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_jcbb_finds_the_brute_force_optimum(seed):
+    rng = np.random.default_rng(seed)
+    slam = small_map(rng, int(rng.integers(3, 6)))
+    obs = frame_near(rng, slam, int(rng.integers(2, 5)))
+    z, Q = A._observation_arrays(slam, obs)
+    pred = A.MapPrediction.of(slam)
+    gate = A.chi2_threshold(0.99, 2)
+    pairing, nis, _, nodes = A.jcbb(pred, z, Q, gate, 0.95)
+    expected, k, expected_nis = brute_force(pred, z, Q, gate, 0.95)
+    assert sum(j is not None for j in pairing) == k
+    assert nis == pytest.approx(expected_nis, rel=1e-9, abs=1e-12)
+    assert pairing == expected
+    assert nodes >= 1
+
+
+def test_some_random_problems_are_ambiguous():
+    """The brute-force comparison is only worth something if JCBB ever has a choice to make."""
+    hard = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        slam = small_map(rng, int(rng.integers(3, 6)))
+        obs = frame_near(rng, slam, int(rng.integers(2, 5)))
+        z, Q = A._observation_arrays(slam, obs)
+        d2 = A.MapPrediction.of(slam).mahalanobis(z, Q)
+        hard += int(np.any(np.sum(d2 <= A.chi2_threshold(0.99, 2), axis=1) >= 2))
+    assert hard >= 4
+
+
+def test_joint_covariance_matches_the_filter_and_a_dense_jacobian():
+    rng = np.random.default_rng(3)
+    slam = small_map(rng, 4)
+    pred = A.MapPrediction.of(slam)
+    mu, P = slam.mean, slam.cov
+    H = np.zeros((8, mu.size))
+    for a, mid in enumerate(slam.landmark_ids):
+        i = slam.index(mid)
+        z_hat, H_nu = measurement.observe(mu[:3], mu[i:i + 2])
+        H[2 * a:2 * a + 2, [0, 1, 2, i, i + 1]] = H_nu
+        Q = slam.noise(*z_hat)
+        z_f, S_f = slam.predicted_observation(mid)
+        np.testing.assert_allclose(pred.z_hat[a], z_f, atol=1e-12)
+        np.testing.assert_allclose(pred.HPH[2 * a:2 * a + 2, 2 * a:2 * a + 2] + Q, S_f, atol=1e-12)
+    np.testing.assert_allclose(pred.HPH, H @ P @ H.T, atol=1e-12)
+    # the joint NIS of two pairings uses the cross block: differs from the sum of the individual ones
+    z = pred.z_hat[[0, 2]] + np.array([[0.05, 0.02], [0.04, 0.03]])
+    Q = np.stack([slam.noise(*zi) for zi in z])
+    joint = pred.joint_nis([(0, 0), (1, 2)], z, Q)
+    S = H[[0, 1, 4, 5]] @ P @ H[[0, 1, 4, 5]].T + np.block([[Q[0], np.zeros((2, 2))], [np.zeros((2, 2)), Q[1]]])
+    nu = (z - pred.z_hat[[0, 2]]).reshape(-1)
+    assert joint == pytest.approx(float(nu @ np.linalg.solve(S, nu)), rel=1e-10)
+    assert joint != pytest.approx(float(pred.mahalanobis(z, Q)[0, 0] + pred.mahalanobis(z, Q)[1, 2]), rel=1e-3)
+
+
+def _one_landmark():
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-4, 1e-4, 1e-5]), **NOISE)
+    slam.update(7, 2.0, 0.3)
+    return slam
+
+
+def _obs_at_distance(slam, d2_wanted):
+    """An observation of landmark 7 whose Mahalanobis distance is ``d2_wanted`` (along the range)."""
+    z_hat, S = slam.predicted_observation(7)
+    Q = slam.noise(*z_hat)
+    # S depends on the observed range only through Q; solve for the range offset by fixed point
+    dr = np.sqrt(d2_wanted * S[0, 0])
+    for _ in range(50):
+        Q = slam.noise(z_hat[0] + dr, z_hat[1])
+        S = slam.predicted_observation(7, Q=Q)[1]
+        nu = np.array([dr, 0.0])
+        dr *= np.sqrt(d2_wanted / float(nu @ np.linalg.solve(S, nu)))
+    return (99, float(z_hat[0] + dr), float(z_hat[1]))
+
+
+def test_nearest_neighbour_gate_and_new_landmark_threshold():
+    nn = A.NearestNeighbour(gate_probability=0.99, alpha=20.0, quality=None)
+    gate = A.chi2_threshold(0.99, 2)
+    slam = _one_landmark()
+    assert nn.associate(slam, [_obs_at_distance(slam, 0.5 * gate)])[0].target == 7
+    assert nn.associate(slam, [_obs_at_distance(slam, 0.5 * (gate + 20.0))])[0].target is A.REJECT
+    assert nn.associate(slam, [_obs_at_distance(slam, 25.0)])[0].target is A.NEW
+    # α below the gate: the new-landmark test wins
+    low = A.NearestNeighbour(gate_probability=0.99, alpha=2.0, quality=None)
+    assert low.associate(slam, [_obs_at_distance(slam, 4.0)])[0].target is A.NEW
+    # with no map at all every observation is new
+    empty = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
+    assert [d.target for d in nn.associate(empty, [(0, 1.0, 0.0), (0, 2.0, 1.0)])] == [A.NEW, A.NEW]
+
+
+def test_nearest_neighbour_gives_a_landmark_to_one_observation_per_frame():
+    slam = _one_landmark()
+    close, closer = _obs_at_distance(slam, 3.0), _obs_at_distance(slam, 1.0)
+    targets = [d.target for d in A.NearestNeighbour(0.99, alpha=50.0, quality=None).associate(slam, [close, closer])]
+    assert targets == [A.REJECT, 7]
+
+
+def test_quality_rule_removes_an_unconfirmed_landmark_and_keeps_a_confirmed_one():
+    assoc = A.NearestNeighbour(0.99, quality=A.LandmarkQuality(window=5, min_observations=2))
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
+    assoc.process(slam, [(0, 2.0, 0.0), (0, 1.5, 1.0)])      # two new landmarks
+    real, spurious = slam.landmark_ids
+    kept_before = slam.landmarks[real].copy()
+    for _ in range(6):
+        out = assoc.process(slam, [(0, 2.0, 0.0)])             # only the first is seen again
+        assert out[0].landmark_id == real
+    assert slam.landmark_ids == [real]
+    assert assoc.quality.removed == [spurious]
+    np.testing.assert_allclose(slam.landmarks[real], kept_before, atol=0.05)
+    # a new landmark after a removal gets a fresh id, never the removed one
+    assoc.process(slam, [(0, 3.0, -1.0)])
+    assert slam.landmark_ids[-1] not in (real, spurious)
+
+
+def test_finish_drops_still_provisional_landmarks():
+    assoc = A.JCBB(0.99, quality=A.LandmarkQuality(window=50, min_observations=3))
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
+    for _ in range(3):
+        assoc.process(slam, [(0, 2.0, 0.0)])
+    assoc.process(slam, [(0, 2.0, 0.0), (0, 1.0, 1.2)])
+    assert len(slam.landmark_ids) == 2
+    assert len(assoc.finish(slam)) == 1
+    assert len(slam.landmark_ids) == 1
+
+
+@pytest.mark.parametrize("kwargs, word", [
+    (dict(gate_probability=0.0), "gate_probability"), (dict(gate_probability=1.0), "gate_probability"),
+    (dict(gate_probability=1.5), "gate_probability"), (dict(gate_probability=float("nan")), "gate_probability"),
+    (dict(alpha=-1.0), "alpha"), (dict(alpha=float("inf")), "alpha"),
+])
+def test_geometric_rules_check_their_parameters(kwargs, word):
+    for cls in (A.NearestNeighbour, A.JCBB):
+        with pytest.raises(ValueError, match=word):
+            cls(**kwargs)
+
+
+def test_other_parameter_checks():
+    with pytest.raises(ValueError, match="joint_probability"):
+        A.JCBB(joint_probability=1.0)
+    with pytest.raises(ValueError, match="window"):
+        A.LandmarkQuality(window=0)
+    with pytest.raises(ValueError, match="min_observations"):
+        A.LandmarkQuality(min_observations=1.5)
+    with pytest.raises(ValueError, match="gate_probability"):
+        A.KnownAssociation(gate_probability=-0.1)
+    with pytest.raises(TypeError, match="quality"):
+        A.NearestNeighbour(quality=3)
+    with pytest.raises(ValueError, match="known, nn, jcbb"):
+        A.make_association("nearest")
+    with pytest.raises(ValueError, match="alpha"):
+        A.make_association("known", alpha=3.0)
+    with pytest.raises(ValueError, match="alpha"):
+        A.make_association("nn", alpha=-3.0)
+    assert isinstance(A.make_association("jcbb", window=4).quality, A.LandmarkQuality)
+
+
+def test_known_gate_rejects_a_misread_id_and_keeps_the_right_one():
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-4, 1e-4, 1e-5]), **NOISE)
+    slam.update(1, 2.0, 0.5)
+    slam.update(2, 2.0, -0.5)
+    known = A.KnownAssociation(gate_probability=0.999)
+    z1 = slam.predicted_observation(1)[0]
+    d = known.associate(slam, [(2, float(z1[0]), float(z1[1])), (1, float(z1[0]), float(z1[1]))])
+    assert [x.target for x in d] == [A.REJECT, 1]
+
+
+def test_log_counts_precision_and_recall_as_defined():
+    """Two frames by hand: a correct creation, a wrong pairing, a rejection, a duplicate creation."""
+    log = A.AssociationLog()
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-4, 1e-4, 1e-5]), **NOISE)
+    assoc = A.NearestNeighbour(0.99, alpha=30.0, quality=None)
+    before = slam.landmark_ids
+    log.record(slam, assoc.process(slam, [(0, 2.0, 0.0)]), [5], before)               # new, correct
+    z = slam.predicted_observation(slam.landmark_ids[0])[0]
+    before = slam.landmark_ids
+    out = assoc.process(slam, [(0, float(z[0]), float(z[1])), (0, 1.0, 2.5)])          # paired; new
+    log.record(slam, out, [6, 5], before)            # the pairing is wrong (true 6), the creation duplicates 5
+    s = log.summary(slam, {5: (2.0, 0.0), 6: (9.0, 9.0)})
+    assert (log.n_used, log.n_correct, log.n_wrong_pairings, log.n_wrong_new) == (3, 1, 1, 1)
+    assert s["association_precision"] == pytest.approx(1 / 3)
+    assert s["association_recall"] == pytest.approx(1 / 3)
+    assert s["spurious_landmarks"] == 1 and s["landmarks_mapped"] == 1 and s["missed_landmarks"] == 1
+
+
+def test_inject_misread_ids_is_seeded_and_changes_the_id():
+    obs = [(i % 4, 1.0 + i, 0.1) for i in range(400)]
+    a, true_a, fa = A.inject_misread_ids(obs, 0.1, range(4), seed=3)
+    b, _, fb = A.inject_misread_ids(obs, 0.1, range(4), seed=3)
+    assert a == b and np.array_equal(fa, fb)
+    assert 20 <= fa.sum() <= 60
+    assert all((o[0] != t) == f for o, t, f in zip(a, true_a, fa, strict=True))
+    assert true_a == [o[0] for o in obs]
+    with pytest.raises(ValueError, match="fraction"):
+        A.inject_misread_ids(obs, 1.5, range(4))
+
+
+# ------------------------------------------------------------------ the bundled room run
+@pytest.fixture(scope="module")
+def room():
+    from ekfslam_edu.datasets import load_run
+    return load_run()
+
+
+def _filter(run):
+    return EKFSLAM(pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **run.noise)
+
+
+def test_known_association_reproduces_the_pipeline_bit_for_bit(room):
+    from ekfslam_edu.pipeline import run_slam
+    ref = run_slam(room, use_frames=False)
+    rp = A.replay(_filter(room), A.KnownAssociation(), A.room_events(room))
+    assert np.array_equal(rp.slam.mean, ref.slam.mean)
+    assert np.array_equal(rp.slam.cov, ref.slam.cov)
+    assert np.array_equal(rp.poses, ref.poses)
+    assert rp.log.summary(rp.slam, room.markers)["association_precision"] == 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["nn", "jcbb"])
+def test_room_without_ids_meets_the_target(room, name):
+    known = A.replay(_filter(room), A.KnownAssociation(), A.room_events(room)).log
+    ref = A.replay(_filter(room), A.KnownAssociation(), A.room_events(room))
+    ref_rmse = ref.log.summary(ref.slam, room.markers)["landmark_rmse"]
+    rp = A.replay(_filter(room), A.make_association(name), A.room_events(room))
+    s = rp.log.summary(rp.slam, room.markers)
+    assert known.n_observations == s["n_observations"]
+    assert s["association_precision"] >= 0.99
+    assert s["landmarks_mapped"] == 24 and s["missed_landmarks"] == 0
+    assert s["spurious_landmarks"] == 0
+    assert s["landmark_rmse"] <= 1.2 * ref_rmse
