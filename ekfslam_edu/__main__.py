@@ -18,6 +18,8 @@ COMMANDS = {
     "consistency": ("ekfslam_edu.monte_carlo", "NEES/NIS over Monte Carlo runs of the pure-model simulation"),
     "student-edition": ("ekfslam_edu.student_edition", "write the student notebooks: solutions replaced by stubs"),
     "fit-noise": ("ekfslam_edu.mrclam_fit", "fit odometry k and measurement noise of an MR.CLAM robot against Vicon"),
+    "calibrate": ("ekfslam_edu.calibration", "calibrate a camera from ChArUco photos, write camera.json"),
+    "detect": ("ekfslam_edu.detect", "ArUco markers in one image: id, refined corners, pose (JSON)"),
 }
 
 

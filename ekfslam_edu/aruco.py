@@ -67,7 +67,8 @@ import numpy as np
 
 from ekfslam_edu.camera import Camera, Observation, marker_object_points
 
-__all__ = ["CORNER_REFINEMENTS", "MarkerFrontEnd", "MarkerPose", "refine_corners_edges", "to_gray_uint8"]
+__all__ = ["CORNER_REFINEMENTS", "MarkerFrontEnd", "MarkerPose", "offset_edges", "refine_corners_edges",
+           "to_gray_uint8"]
 
 
 @dataclass(frozen=True)
@@ -242,6 +243,41 @@ def _refine_edges(img, corners, K, dist, iterations, step):
     return c
 
 
+def offset_edges(corners, offset_px: float) -> np.ndarray:
+    """The quadrilateral ``corners`` (4, 2) with each side moved ``offset_px`` outwards (negative: inwards).
+
+    Each side's line is shifted along its outward normal and adjacent lines re-intersected (in pixels;
+    the distortion is locally linear over a fraction of a pixel). The correction for a camera whose
+    dark-on-light edges appear shifted toward the dark side: a concave tone curve (gamma-encoded
+    values), a thin print or glare make every black square look ``|shift|`` px smaller on every side —
+    a marker of side ``s`` px then looks ``2·shift/s`` too small, hence that much too far. The shift is
+    measured on the black squares of the ChArUco calibration views
+    (:func:`ekfslam_edu.calibration.edge_offset_px`, written to ``camera.json`` as ``edge_offset_px``).
+    """
+    c = np.asarray(corners, dtype=float).reshape(4, 2)
+    if offset_px == 0:
+        return c
+    centre = c.mean(axis=0)
+    pts, dirs = [], []
+    for i in range(4):
+        p, q = c[i], c[(i + 1) % 4]
+        t = (q - p) / max(float(np.hypot(*(q - p))), 1e-12)
+        n = np.array([t[1], -t[0]])
+        if (0.5 * (p + q) - centre) @ n < 0:
+            n = -n
+        pts.append(p + offset_px * n)
+        dirs.append(t)
+    out = np.empty((4, 2))
+    for i in range(4):                  # corner i lies on side i-1 (into it) and side i (out of it)
+        p1, t1, p2, t2 = pts[i - 1], dirs[i - 1], pts[i], dirs[i]
+        den = t1[0] * t2[1] - t1[1] * t2[0]
+        if abs(den) < 1e-9:
+            return c
+        s1 = ((p2[0] - p1[0]) * t2[1] - (p2[1] - p1[1]) * t2[0]) / den
+        out[i] = p1 + s1 * t1
+    return out
+
+
 # ------------------------------------------------------------------ front end
 #: ``MarkerFrontEnd.corner_refinement`` → the ArUco detector's ``cornerRefinementMethod``; "edges" detects
 #: with no OpenCV refinement and then runs :func:`refine_corners_edges`.
@@ -312,6 +348,7 @@ class MarkerFrontEnd:
     max_range: float = 2.0
     min_side_px: float = 8.0
     corner_refinement: str = "edges"
+    edge_offset_px: float = 0.0       # every refined side moved this far outwards (see offset_edges)
     _detector: object = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -328,6 +365,10 @@ class MarkerFrontEnd:
         if self.max_range <= self.min_range:
             raise ValueError(f"max_range ({self.max_range}) must exceed min_range ({self.min_range})")
         self.min_side_px = _threshold(self.min_side_px, "min_side_px", strict=False)
+        if isinstance(self.edge_offset_px, bool) or not math.isfinite(float(self.edge_offset_px)) \
+                or abs(float(self.edge_offset_px)) > 2.0:
+            raise ValueError(f"edge_offset_px must be a finite number of pixels within ±2, got {self.edge_offset_px!r}")
+        self.edge_offset_px = float(self.edge_offset_px)
         if self.corner_refinement not in CORNER_REFINEMENTS:
             raise ValueError(f"corner_refinement must be one of {sorted(CORNER_REFINEMENTS)}, "
                              f"got {self.corner_refinement!r}")
@@ -343,7 +384,9 @@ class MarkerFrontEnd:
 
     @classmethod
     def from_run(cls, run, **kwargs) -> MarkerFrontEnd:
-        """A front end for a :class:`ekfslam_edu.datasets.Run` (its camera, marker length, dictionary)."""
+        """A front end for a :class:`ekfslam_edu.datasets.Run` (its camera, marker length, dictionary and
+        the camera's measured ``edge_offset_px``)."""
+        kwargs.setdefault("edge_offset_px", getattr(run, "edge_offset_px", 0.0))
         return cls(run.camera, run.marker_length, run.aruco_dictionary, **kwargs)
 
     def detect(self, image):
@@ -357,6 +400,8 @@ class MarkerFrontEnd:
             f = img.astype(np.float32)
             cam = self.camera
             corners = np.array([_refine_edges(f, c, cam.K, cam.dist, 3, 0.5) for c in corners])
+            if self.edge_offset_px:
+                corners = np.array([offset_edges(c, self.edge_offset_px) for c in corners])
         return ids.reshape(-1).astype(int), corners
 
     def pose(self, marker_id: int, corners) -> MarkerPose:

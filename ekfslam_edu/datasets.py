@@ -198,6 +198,7 @@ class Run:
     max_wheel_speed: float
     noise: dict
     observations: Observations
+    edge_offset_px: float = 0.0      # camera.json's measured edge correction (aruco.offset_edges), 0 if absent
 
     @property
     def n_frames(self) -> int:
@@ -306,6 +307,9 @@ def load_run(path=None) -> Run:
     except (ValueError, TypeError) as e:
         raise ValueError(f"{cam_p}: {e}") from None
     marker_length = _number(cam_p, cam_d, "marker_length", positive=True)
+    edge_offset = cam_d.get("edge_offset_px", 0.0)
+    if isinstance(edge_offset, bool) or not isinstance(edge_offset, (int, float)) or not math.isfinite(edge_offset):
+        raise ValueError(f"{cam_p}: 'edge_offset_px' must be a finite number of pixels, got {edge_offset!r}")
     dictionary = cam_d.get("dictionary")
     if not isinstance(dictionary, str) or not hasattr(cv2.aruco, dictionary):
         raise ValueError(f"{cam_p}: 'dictionary' must name an OpenCV ArUco dictionary, got {dictionary!r}")
@@ -359,4 +363,4 @@ def load_run(path=None) -> Run:
     return Run(name=path.name, path=path, frame_paths=frame_paths, camera=camera, marker_length=marker_length,
                aruco_dictionary=dictionary, markers=markers, marker_yaws=yaws, wheelbase=wheelbase,
                metres_per_tick_l=mpt_l, metres_per_tick_r=mpt_r, max_wheel_speed=v_max, noise=noise,
-               observations=observations, **arrays)
+               observations=observations, edge_offset_px=float(edge_offset), **arrays)
