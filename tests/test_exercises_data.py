@@ -214,3 +214,11 @@ def test_ch06_swapped_wheels_are_named():
     def swapped(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations):
         return make_loop()(slam, encoder_t, ds_r, ds_l, frame_t, frame_observations)
     fails(ch06_full_slam.check_slam_loop, swapped, "wheels are swapped", "(ds_l, ds_r)")
+
+
+def test_ch06_reference_loop_passes_and_its_mistakes_are_named(capsys):
+    assert ch06_full_slam.check_slam_loop(ch06_full_slam.reference_slam_loop)
+    fails(ch06_full_slam.check_slam_loop,
+          lambda *a: ch06_full_slam.reference_slam_loop(*a, mistake="strict"), "encoder_t[i+1] <= frame_t")
+    fails(ch06_full_slam.check_slam_loop,
+          lambda *a: ch06_full_slam.reference_slam_loop(*a, mistake="swapped_wheels"), "wheels are swapped")

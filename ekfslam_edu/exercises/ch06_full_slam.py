@@ -76,6 +76,27 @@ def new_filter(sr) -> EKFSLAM:
     return EKFSLAM(pose=sr.start, wheelbase=WHEELBASE, **NOISE)
 
 
+def reference_slam_loop(slam, encoder_t, ds_l, ds_r, frame_t, frame_observations, *, mistake=None):
+    """The package's answer to the loop exercise (what :func:`pipeline.run_slam` does), for demonstrations.
+
+    ``mistake="strict"`` predicts only while ``encoder_t[i+1] < frame_t`` (a sample exactly at a frame's
+    time comes too late); ``mistake="swapped_wheels"`` passes ``(ds_r, ds_l)`` to ``slam.predict``.
+    Returns ``(frame_means, frame_covs)``.
+    """
+    if mistake not in (None, "strict", "swapped_wheels"):
+        raise ValueError(f"mistake: unknown {mistake!r}; use None, 'strict' or 'swapped_wheels'")
+    means, covs, i = [], [], 0
+    for k, t_k in enumerate(frame_t):
+        while i + 1 < len(encoder_t) and (encoder_t[i + 1] < t_k if mistake == "strict" else encoder_t[i + 1] <= t_k):
+            slam.predict(*((ds_r[i], ds_l[i]) if mistake == "swapped_wheels" else (ds_l[i], ds_r[i])))
+            i += 1
+        for obs in frame_observations[k]:
+            slam.update(*obs)
+        means.append(slam.mean)
+        covs.append(slam.cov)
+    return means, covs
+
+
 def _variant(sr, mode):
     """A wrong loop the learner may have written (for the hints): frame means only."""
     slam = new_filter(sr)
