@@ -1,6 +1,8 @@
 """Accuracy and consistency: RMSE, NEES, NIS, χ² bounds and the consistency horizon (Bar-Shalom et al., ch. 5.4).
 
-The χ² distribution comes from :data:`scipy.stats.chi2`.
+The χ² distribution comes from SciPy's special functions (``scipy.special.chdtr`` and
+``gammaincinv``: exactly the numbers of :data:`scipy.stats.chi2`, without the second of importing
+``scipy.stats`` that every command would pay).
 """
 
 from __future__ import annotations
@@ -8,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2 as _chi2
+from scipy.special import chdtr, gammaincinv
 
 from ekfslam_edu.geometry import wrap_angle
 
@@ -91,7 +93,7 @@ def chi2_cdf(x: float, dof: float) -> float:
     """Cumulative distribution of χ² with ``dof`` degrees of freedom (``scipy.stats.chi2.cdf``)."""
     if not dof > 0:
         raise ValueError(f"dof must be > 0, got {dof}")
-    return float(_chi2.cdf(x, dof))
+    return float(chdtr(dof, x))
 
 
 def chi2_ppf(probability: float, dof: float) -> float:
@@ -100,7 +102,7 @@ def chi2_ppf(probability: float, dof: float) -> float:
         raise ValueError(f"probability must lie in (0, 1), got {probability}")
     if not dof > 0:
         raise ValueError(f"dof must be > 0, got {dof}")
-    return float(_chi2.ppf(probability, dof))
+    return float(2.0 * gammaincinv(0.5 * dof, probability))      # = scipy.stats.chi2.ppf
 
 
 def chi2_bounds(dof: int, runs: int = 1, confidence: float = 0.95) -> tuple[float, float]:
