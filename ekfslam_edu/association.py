@@ -707,3 +707,61 @@ def stream_events(stream, subjects=None):
                 j += 1
             yield FRAME, [(given[m], rr[m], ph[m]) for m in range(k, j)], true[k:j]
         yield POSE,
+
+
+def misread_run(run, fraction: float, seed: int = 0, gate_probability=None, quality=None) -> dict:
+    """Known association on a room run whose ids are misread: what the χ² gate catches.
+
+    A seeded ``fraction`` of all observations of ``run`` (its precomputed ``observations``) get a
+    random other marker id (:func:`inject_misread_ids`); :class:`KnownAssociation` with
+    ``gate_probability`` (``None``: no gate) and the landmark-quality rule ``quality`` (a
+    :class:`LandmarkQuality` or ``None``) then runs the whole run. A misread is *caught* when the
+    gate rejects it. One that is not caught either updates the wrong landmark or, if its wrong id is
+    not mapped yet, founds a landmark at the wrong place (later re-observations of that id are then
+    compared against it).
+
+    Returns the counts (``misread``, ``caught``, ``uncaught_updates``, ``uncaught_new``,
+    ``false_rejects`` — correct ids the gate rejected), ``caught_fraction``, and the final map's
+    ``landmark_rmse`` over the true markers and ``max_landmark_error``.
+    """
+    obs = run.observations
+    frames = np.asarray(obs.frame_index)
+    all_obs = [(int(m), float(r), float(p)) for m, r, p in zip(obs.marker_id, obs.r, obs.phi, strict=True)]
+    wrong, true_ids, flipped = inject_misread_ids(all_obs, fraction, run.markers.keys(), seed)
+    by_frame: dict[int, list[int]] = {}
+    for k, f in enumerate(frames):
+        by_frame.setdefault(int(f), []).append(k)
+    slam_kwargs = dict(run.noise)
+    from ekfslam_edu.slam import EKFSLAM      # the filter layer: association sits beside it
+    slam = EKFSLAM(pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **slam_kwargs)
+    assoc = KnownAssociation(gate_probability, quality=quality)
+    counts = dict(misread=int(flipped.sum()), caught=0, uncaught_updates=0, uncaught_new=0, false_rejects=0)
+    events = room_events(run, lambda k: [wrong[i] for i in by_frame.get(k, [])],
+                         lambda k: [true_ids[i] for i in by_frame.get(k, [])])
+    frame_ids = iter(sorted(set(range(run.n_frames))))
+    for ev in events:
+        if ev[0] == PREDICT:
+            slam.predict(ev[1], ev[2])
+        elif ev[0] == FRAME:
+            k = next(frame_ids)
+            idx = by_frame.get(k, [])
+            for o, i in zip(assoc.process(slam, ev[1]), idx, strict=True):
+                rejected = o.landmark_id is None
+                if flipped[i]:
+                    if rejected:
+                        counts["caught"] += 1
+                    elif o.result.new_landmark:
+                        counts["uncaught_new"] += 1
+                    else:
+                        counts["uncaught_updates"] += 1
+                elif rejected:
+                    counts["false_rejects"] += 1
+    assoc.finish(slam)
+    lms = slam.landmarks
+    err = np.array([np.hypot(*(lms[m] - run.markers[m])) for m in run.markers if m in lms])
+    counts["markers_mapped"] = int(err.size)
+    counts["caught_fraction"] = counts["caught"] / counts["misread"] if counts["misread"] else float("nan")
+    counts["landmark_rmse"] = float(np.sqrt(np.mean(err ** 2)))
+    counts["max_landmark_error"] = float(err.max())
+    counts["slam"] = slam
+    return counts
