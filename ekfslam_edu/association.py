@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import chi2
 
+from ekfslam_edu import metrics
 from ekfslam_edu._validate import finite_scalar, nonnegative_scalar
 from ekfslam_edu.geometry import wrap_angle
 
@@ -90,6 +91,31 @@ def _positive_int(v, name: str) -> int:
 def chi2_threshold(probability: float, dof: int) -> float:
     """The χ²(``dof``) quantile at ``probability``: a correct innovation stays below it that often."""
     return float(chi2.ppf(probability, dof))
+
+
+def mahalanobis2(z, z_hat, S) -> float:
+    """``d² = νᵀ S⁻¹ ν`` with ``ν = z − ẑ``, its bearing wrapped to (−π, π] (eq. 15's innovation).
+
+    χ²(2)-distributed when ``z`` really is an observation of the landmark predicted as ``(ẑ, S)``.
+    """
+    nu = np.asarray(z, dtype=float) - np.asarray(z_hat, dtype=float)
+    nu[1] = wrap_angle(nu[1])
+    return float(nu @ np.linalg.solve(np.asarray(S, dtype=float), nu))
+
+
+def decide(d2_row, match_gate: float, alpha: float):
+    """Table 10.2's rule for one observation, given its ``d²`` to every landmark (a 1-D array).
+
+    The nearest landmark's index when its ``d² ≤ match_gate``; else :data:`NEW` when the nearest
+    ``d² > α`` (or there is no landmark at all); else :data:`REJECT`.
+    """
+    d2_row = np.asarray(d2_row, dtype=float).reshape(-1)
+    if d2_row.size == 0:
+        return NEW
+    j = int(np.argmin(d2_row))
+    if d2_row[j] <= match_gate:
+        return j
+    return NEW if d2_row[j] > alpha else REJECT
 
 
 # ------------------------------------------------------------------ predicted observations of the whole map
@@ -339,8 +365,7 @@ class KnownAssociation(Association):
             mid, r, phi = int(o[0]), float(o[1]), float(o[2])
             if self.gate is not None and mid in known:
                 z_hat, S = slam.predicted_observation(mid, Q=slam.noise(r, phi))
-                nu = np.array([r - z_hat[0], wrap_angle(phi - z_hat[1])])
-                if float(nu @ np.linalg.solve(S, nu)) > self.gate:
+                if mahalanobis2((r, phi), z_hat, S) > self.gate:
                     out.append(Decision(REJECT, r, phi))
                     continue
             out.append(Decision(mid, r, phi))
@@ -363,9 +388,8 @@ class _GeometricAssociation(Association):
         super().__init__(quality, first_new_id)
 
     def _unpaired(self, d2_row) -> str:
-        """Thrun's Table 10.2 rule for an observation not matched: new if the best d² exceeds α."""
-        best = float(np.min(d2_row)) if d2_row.size else math.inf
-        return NEW if best > self.alpha else REJECT
+        """Thrun's Table 10.2 rule for an observation left unpaired: new if the best d² exceeds α."""
+        return NEW if decide(d2_row, -math.inf, self.alpha) is NEW else REJECT
 
 
 class NearestNeighbour(_GeometricAssociation):
@@ -538,6 +562,7 @@ class AssociationLog:
     n_wrong_new: int = 0
     observed_true_ids: set = field(default_factory=set)
     hits: dict = field(default_factory=dict)      # landmark id -> observations associated with it (creation included)
+    wrong_pairs: list = field(default_factory=list)   # (true id of the observation, label of the landmark it went to)
 
     def record(self, slam, outcomes, true_ids, mapped_before) -> None:
         """Score one frame. ``mapped_before``: the map's landmark ids before the frame's updates."""
@@ -563,11 +588,16 @@ class AssociationLog:
                     continue
                 ok = self.labels.get(o.landmark_id) == t
                 self.n_wrong_pairings += not ok
+                if not ok:
+                    self.wrong_pairs.append((t, self.labels.get(o.landmark_id)))
             self.hits[o.landmark_id] = self.hits.get(o.landmark_id, 0) + 1
             self.n_correct += ok
 
-    def summary(self, slam, true_markers: dict) -> dict:
+    def summary(self, slam, true_markers: dict, near: float = 0.35) -> dict:
         """Precision, recall, spurious and missed landmarks, landmark RMSE at the end of the run.
+
+        ``wrong_pairings_near`` counts the wrong pairings whose landmark's label is a true marker within
+        ``near`` metres of the observation's true marker (confusion inside a cluster of close markers).
 
         Each true marker is represented by the estimated landmark with its label that was observed
         most often; every other landmark in the final map (a second copy, or one whose label is not a
@@ -582,12 +612,15 @@ class AssociationLog:
                 rep[t] = lid
         err = np.array([final[rep[t]] - np.asarray(true_markers[t], dtype=float) for t in sorted(rep)]).reshape(-1, 2)
         observed = self.observed_true_ids & set(true_markers)
+        near_wrong = sum(1 for t, lab in self.wrong_pairs if t in true_markers and lab in true_markers
+                         and np.hypot(*(np.asarray(true_markers[t], float) - np.asarray(true_markers[lab], float))) <= near)
         return {
             "association_precision": self.n_correct / self.n_used if self.n_used else float("nan"),
             "association_recall": self.n_correct / self.n_observations if self.n_observations else float("nan"),
             "n_observations": self.n_observations,
             "n_rejected": self.n_rejected,
             "n_wrong_pairings": self.n_wrong_pairings,
+            "wrong_pairings_near": near_wrong,
             "n_wrong_new": self.n_wrong_new,
             "landmarks_mapped": len(rep),
             "landmarks_observed": len(observed),
@@ -765,3 +798,41 @@ def misread_run(run, fraction: float, seed: int = 0, gate_probability=None, qual
     counts["max_landmark_error"] = float(err.max())
     counts["slam"] = slam
     return counts
+
+
+def evaluate(slam, association: Association, events, true_markers: dict, truth_poses=None, truth_valid=None,
+             reference: dict | None = None) -> dict:
+    """Replay ``events`` with ``association`` and score it: the numbers of issue 12's evaluation.
+
+    :meth:`AssociationLog.summary` (precision, recall, spurious and missed landmarks, landmark RMSE as
+    estimated) plus ``landmark_rmse_aligned`` (after the rigid 2-D alignment of the representatives
+    onto the truth, :func:`metrics.rigid_alignment_2d`: the map frame's gauge drifts on long runs),
+    ``pose_rmse`` against ``truth_poses`` (one per recorded pose; ``truth_valid`` masks samples without
+    trustworthy truth), and, given the ``reference`` result of known association on the same run,
+    ``landmark_rmse_ratio`` and ``landmark_rmse_aligned_ratio`` (this / known's). ``replay`` holds the
+    :class:`Replay`.
+    """
+    rp = replay(slam, association, events)
+    s = rp.log.summary(rp.slam, true_markers)
+    rep = s["representatives"]
+    if len(rep) >= 2:
+        est = np.array([rp.slam.landmarks[rep[t]] for t in rep])
+        tru = np.array([np.asarray(true_markers[t], dtype=float) for t in rep])
+        R, t = metrics.rigid_alignment_2d(est, tru)
+        e = metrics.apply_alignment_2d(R, t, est) - tru
+        s["landmark_rmse_aligned"] = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+    else:
+        s["landmark_rmse_aligned"] = float("nan")
+    s["pose_rmse"] = float("nan")
+    if truth_poses is not None:
+        truth_poses = np.asarray(truth_poses, dtype=float).reshape(-1, 3)
+        if truth_poses.shape != rp.poses.shape:
+            raise ValueError(f"truth_poses: {truth_poses.shape[0]} poses for {rp.poses.shape[0]} recorded ones")
+        ok = np.ones(len(truth_poses), bool) if truth_valid is None else np.asarray(truth_valid, bool)
+        s["pose_rmse"] = metrics.position_rmse(rp.poses[ok], truth_poses[ok])
+    if reference is not None:
+        s["landmark_rmse_ratio"] = s["landmark_rmse"] / reference["landmark_rmse"]
+        s["landmark_rmse_aligned_ratio"] = s["landmark_rmse_aligned"] / reference["landmark_rmse_aligned"]
+    s["jcbb_nodes_max"] = max(rp.nodes) if rp.nodes else 0
+    s["replay"] = rp
+    return s
