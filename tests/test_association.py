@@ -286,3 +286,72 @@ def test_room_without_ids_meets_the_target(room, name):
     assert s["landmarks_mapped"] == 24 and s["missed_landmarks"] == 0
     assert s["spurious_landmarks"] == 0
     assert s["landmark_rmse"] <= 1.2 * ref_rmse
+
+
+# ------------------------------------------------------------------ the chapter's exercise checks
+def test_exercise_checks_accept_the_solutions_and_name_the_mistakes():
+    from scipy.stats import chi2
+
+    from checking import fails
+    from ekfslam_edu.exercises import ch09_association as ex
+
+    def mahalanobis(z, z_hat, S):
+        nu = z - z_hat
+        nu[1] = (nu[1] + np.pi) % (2 * np.pi) - np.pi
+        return float(nu @ np.linalg.solve(S, nu))
+
+    def no_wrap(z, z_hat, S):
+        nu = z - z_hat
+        return float(nu @ np.linalg.solve(S, nu))
+
+    def times_s(z, z_hat, S):
+        nu = z - z_hat
+        nu[1] = (nu[1] + np.pi) % (2 * np.pi) - np.pi
+        return float(nu @ S @ nu)
+
+    assert ex.check_mahalanobis(mahalanobis)
+    fails(ex.check_mahalanobis, no_wrap, "wrap the bearing")
+    fails(ex.check_mahalanobis, times_s, "S⁻¹")
+
+    def decision(row, gate, alpha):
+        if row.size == 0:
+            return "new"
+        j = int(np.argmin(row))
+        if row[j] <= min(gate, alpha):
+            return j
+        return "new" if row[j] > alpha else "reject"
+
+    def gate_only(row, gate, alpha):
+        if row.size == 0:
+            return "new"
+        j = int(np.argmin(row))
+        return j if row[j] <= gate else "new"
+
+    def no_alpha_precedence(row, gate, alpha):
+        if row.size == 0:
+            return "new"
+        j = int(np.argmin(row))
+        if row[j] <= gate:
+            return j
+        return "new" if row[j] > alpha else "reject"
+
+    assert ex.check_nn_decision(decision)
+    fails(ex.check_nn_decision, gate_only, "neither clearly")
+    fails(ex.check_nn_decision, no_alpha_precedence, "within α")
+
+    def joint(nu, S, p):
+        return float(nu @ np.linalg.solve(S, nu)), float(chi2.ppf(p, nu.size))
+
+    def two_dof(nu, S, p):
+        return float(nu @ np.linalg.solve(S, nu)), float(chi2.ppf(p, 2))
+
+    def block_diagonal(nu, S, p):
+        B = np.zeros_like(S)
+        for a in range(0, nu.size, 2):
+            B[a:a + 2, a:a + 2] = S[a:a + 2, a:a + 2]
+        return float(nu @ np.linalg.solve(B, nu)), float(chi2.ppf(p, nu.size))
+
+    assert ex.check_joint_test(joint)
+    fails(ex.check_joint_test, two_dof, "2k degrees of freedom")
+    fails(ex.check_joint_test, block_diagonal, "full joint S")
+    assert all(len(v) >= 3 for v in ex.HINTS.values())

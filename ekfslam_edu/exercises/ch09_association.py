@@ -66,7 +66,7 @@ def decision_cases():
 @exercise("nn_decision")
 def check_nn_decision(func) -> None:
     """Check ``func(d2_row, gate, alpha)`` on six rows: match, reject, new, α < gate, empty map, boundary."""
-    for k, (row, gate, alpha) in enumerate(decision_cases()):
+    for row, gate, alpha in decision_cases():
         got = call(func, row.copy(), gate, alpha, name="nn_decision")
         expected = association.decide(row, min(gate, alpha), alpha)
         if isinstance(got, (np.integer,)):
