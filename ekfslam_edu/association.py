@@ -836,3 +836,30 @@ def evaluate(slam, association: Association, events, true_markers: dict, truth_p
     s["jcbb_nodes_max"] = max(rp.nodes) if rp.nodes else 0
     s["replay"] = rp
     return s
+
+
+def sensor_ambiguity(true_poses, observations, true_markers: dict, noise, gate_probability: float = 0.99) -> dict:
+    """How well could *any* association do if the pose and the map were known exactly?
+
+    For every observation ``(true_id, r, φ)`` taken from ``true_poses[i]``, the Mahalanobis distance
+    to every true marker under the measurement noise alone (``noise(r, φ)`` → Q; no pose or map
+    uncertainty). Returns ``nearest_correct`` — the fraction whose nearest marker is the true one (an
+    upper bound for maximum-likelihood association on this sensor) — and ``ambiguous``, the fraction
+    with two or more markers inside the χ²(2) gate.
+    """
+    from ekfslam_edu.measurement import observe
+    gate = chi2_threshold(_probability(gate_probability, "gate_probability"), 2)
+    ids = sorted(true_markers)
+    marks = [np.asarray(true_markers[i], dtype=float) for i in ids]
+    ok = amb = 0
+    obs = list(observations)
+    poses = np.asarray(true_poses, dtype=float).reshape(-1, 3)
+    if len(obs) != len(poses):
+        raise ValueError(f"true_poses: {len(poses)} poses for {len(obs)} observations")
+    for p, (tid, r, phi) in zip(poses, obs, strict=True):
+        Q = noise(r, phi)
+        d2 = np.array([mahalanobis2((r, phi), observe(p, m)[0], Q) for m in marks])
+        ok += ids[int(np.argmin(d2))] == int(tid)
+        amb += int(np.sum(d2 <= gate) >= 2)
+    n = max(len(obs), 1)
+    return {"nearest_correct": ok / n, "ambiguous": amb / n, "n_observations": len(obs)}
