@@ -61,13 +61,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from ekfslam_edu.camera import Camera, Observation, marker_object_points
 
-__all__ = ["CORNER_REFINEMENTS", "MarkerFrontEnd", "MarkerPose", "offset_edges", "refine_corners_edges",
+__all__ = ["CORNER_REFINEMENTS", "Candidates", "MarkerFrontEnd", "MarkerPose", "offset_edges", "refine_corners_edges",
            "to_gray_uint8"]
 
 
@@ -83,6 +84,14 @@ class MarkerPose:
     reason: str                   # "" if accepted, else why not
 
 
+
+
+class Candidates(NamedTuple):
+    """What :meth:`MarkerFrontEnd.find` returns: the grey uint8 image, and ArUco's raw ids and corners."""
+
+    image: np.ndarray
+    ids: np.ndarray | None
+    corners: tuple
 
 
 def _dictionary(name: str):
@@ -389,10 +398,20 @@ class MarkerFrontEnd:
         kwargs.setdefault("edge_offset_px", getattr(run, "edge_offset_px", 0.0))
         return cls(run.camera, run.marker_length, run.aruco_dictionary, **kwargs)
 
-    def detect(self, image):
-        """ArUco detection with sub-pixel corners: ``(ids (K,) int, corners (K, 4, 2) float)``."""
+    def find(self, image) -> Candidates:
+        """The detector's part alone (OpenCV, no Python work): the grey image and the ArUco candidates.
+
+        ``detect`` = ``refine(find(image))``. The split lets a caller run ``find`` — image decoding and
+        ``detectMarkers`` release Python's GIL — on another thread while this one refines the previous
+        frame (what :func:`ekfslam_edu.pipeline.run_slam` does).
+        """
         img = to_gray_uint8(image)
         corners, ids, _ = self._detector.detectMarkers(img)
+        return Candidates(img, ids, corners)
+
+    def refine(self, found: Candidates):
+        """Sub-pixel corners of :meth:`find`'s candidates: ``(ids (K,) int, corners (K, 4, 2) float)``."""
+        img, ids, corners = found
         if ids is None or len(ids) == 0:
             return np.zeros(0, dtype=int), np.zeros((0, 4, 2))
         corners = np.array(corners, dtype=float).reshape(-1, 4, 2)
@@ -403,6 +422,10 @@ class MarkerFrontEnd:
             if self.edge_offset_px:
                 corners = np.array([offset_edges(c, self.edge_offset_px) for c in corners])
         return ids.reshape(-1).astype(int), corners
+
+    def detect(self, image):
+        """ArUco detection with sub-pixel corners: ``(ids (K,) int, corners (K, 4, 2) float)``."""
+        return self.refine(self.find(image))
 
     def pose(self, marker_id: int, corners) -> MarkerPose:
         """Pose of one detected marker with the rejection rule applied."""
@@ -447,8 +470,13 @@ class MarkerFrontEnd:
 
     def process(self, image) -> list[Observation]:
         """Frame → accepted observations ``[(id, r, φ)]``; duplicates of an id are all dropped."""
+        return self.process_found(self.find(image))
+
+    def process_found(self, found: Candidates) -> list[Observation]:
+        """:meth:`process` from :meth:`find`'s candidates (refinement, pose, rejection rule, duplicates)."""
+        ids, corners = self.refine(found)
         out, seen, dup = [], set(), set()
-        for mp in self.process_detailed(image):
+        for mp in (self.pose(i, c) for i, c in zip(ids, corners, strict=True)):
             if mp.marker_id in seen:
                 dup.add(mp.marker_id)
             seen.add(mp.marker_id)

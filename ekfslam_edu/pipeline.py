@@ -21,18 +21,19 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ekfslam_edu import atomic, plotting
 from ekfslam_edu._cli import Parser, open_probability, run_command
 from ekfslam_edu.datasets import load_run
 from ekfslam_edu import mrclam_run
 from ekfslam_edu.mrclam import detect_layout
-from ekfslam_edu.motion import odometry_step
+from ekfslam_edu.motion import dead_reckoning
 from ekfslam_edu.slam import EKFSLAM, UpdateResult
 from ekfslam_edu.summary import summarize_estimate
 
@@ -59,6 +60,28 @@ class SlamResult:
     def nis(self) -> np.ndarray:
         """NIS of every re-observation (gated ones included)."""
         return np.array([u.nis for _, u in self.updates if u.nis is not None], dtype=float)
+
+
+def _found_ahead(run, fe, ahead: int = 3):
+    """Frames ``0, 1, …`` decoded and run through ``fe.find`` (OpenCV only) on a second thread, ``ahead``
+    frames in advance, while the caller refines corners and runs the filter: image decoding and ArUco
+    detection release the GIL, so on two cores they cost no wall time. Yields in frame order; a frame
+    that cannot be read raises its ``ValueError`` when its turn comes."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        def find(k):
+            return fe.find(run.frame(k))
+        pending = deque(pool.submit(find, k) for k in range(min(ahead, run.n_frames)))
+        nxt = len(pending)
+        try:
+            while pending:
+                found = pending.popleft().result()
+                if nxt < run.n_frames:
+                    pending.append(pool.submit(find, nxt))
+                    nxt += 1
+                yield found
+        finally:
+            for f in pending:
+                f.cancel()
 
 
 def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs=None,
@@ -90,44 +113,51 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     if use_frames:
         from ekfslam_edu.aruco import MarkerFrontEnd
         fe = front_end or MarkerFrontEnd.from_run(run)
-        get_obs = lambda k: fe.process(run.frame(k))  # noqa: E731
+        frames = _found_ahead(run, fe) if run.n_frames else None
+        get_obs = lambda k: fe.process_found(next(frames))  # noqa: E731  (frames come in order)
     else:
+        frames = None
         get_obs = run.observations.for_frame
 
     ds_l, ds_r = run.wheel_displacements()
     n = run.encoder_t.size
     poses = np.empty((n, 3))
     covs = np.empty((n, 3, 3))
-    dr = np.empty((n, 3))
-    dr[0] = start
+    dr = dead_reckoning(start, ds_l, ds_r, run.wheelbase)      # the same odometry without updates
     frame_t = np.asarray(run.frame_t, dtype=float)
     res = SlamResult(t=np.asarray(run.encoder_t, dtype=float), poses=poses, pose_covs=covs, dead_reckoning=dr,
                      truth=np.asarray(run.truth_poses, dtype=float), frame_t=frame_t, slam=slam,
                      source="frames" if use_frames else "observations")
-    bar = tqdm(total=n, desc="ekf-slam" + (" (frames)" if use_frames else ""), unit="sample",
-               disable=not progress, mininterval=0.5)
-    k = 0                                     # next frame to use
-    enc_t = res.t
-    for i in range(n):
-        if i > 0:
-            slam.predict(ds_l[i - 1], ds_r[i - 1])
-            dr[i] = odometry_step(dr[i - 1], ds_l[i - 1], ds_r[i - 1], run.wheelbase)[0]
-        t_next = enc_t[i + 1] if i + 1 < n else math.inf
-        # frames taken before the next encoder sample: the prediction has reached their time
-        while k < frame_t.size and frame_t[k] < t_next - 1e-9:
-            for obs in get_obs(k):
-                u: UpdateResult = slam.update(obs.marker_id, obs.r, obs.phi)
-                res.updates.append((float(frame_t[k]), u))
-            res.frame_means.append(slam.mean)
-            res.frame_landmark_ids.append(slam.landmark_ids)
-            if record_covariances:
-                res.frame_covs.append(slam.cov)
-            k += 1
-        poses[i] = slam.pose
-        covs[i] = slam.pose_cov
-        if i % 200 == 199 or i == n - 1:
-            bar.update(i + 1 - bar.n)
-    bar.close()
+    bar = None
+    if progress:                    # imported only when drawn: tqdm.auto's import is a tenth of the short job
+        from tqdm.auto import tqdm
+        bar = tqdm(total=n, desc="ekf-slam" + (" (frames)" if use_frames else ""), unit="sample", mininterval=0.5)
+    try:
+        k = 0                                     # next frame to use
+        enc_t = res.t
+        for i in range(n):
+            if i > 0:
+                slam.predict(ds_l[i - 1], ds_r[i - 1])
+            t_next = enc_t[i + 1] if i + 1 < n else math.inf
+            # frames taken before the next encoder sample: the prediction has reached their time
+            while k < frame_t.size and frame_t[k] < t_next - 1e-9:
+                for obs in get_obs(k):
+                    u: UpdateResult = slam.update(obs.marker_id, obs.r, obs.phi)
+                    res.updates.append((float(frame_t[k]), u))
+                res.frame_means.append(slam.mean)
+                res.frame_landmark_ids.append(slam.landmark_ids)
+                if record_covariances:
+                    res.frame_covs.append(slam.cov)
+                k += 1
+            poses[i] = slam.pose
+            covs[i] = slam.pose_cov
+            if bar is not None and (i % 200 == 199 or i == n - 1):
+                bar.update(i + 1 - bar.n)
+    finally:
+        if bar is not None:
+            bar.close()
+        if frames is not None:
+            frames.close()           # stops the reading thread at once on an error or Ctrl-C
     res.wall_time = time.perf_counter() - t_start
     return res
 
