@@ -10,8 +10,18 @@ A differential-drive robot drives laps of a smooth rounded-rectangle loop (a sup
 - camera frames at 10 Hz (every 5th encoder sample), rendered physically: every image pixel's ray
   (through the lens distortion) is intersected with the floor plane and the floor texture — albedo with
   the printed markers, lit unevenly — is sampled there with a mip-map (no aliasing far away), at 2×
-  supersampling; then motion blur along the image motion during the exposure, lens blur, vignetting,
-  exposure jitter, Gaussian sensor noise and JPEG compression.
+  supersampling; then motion blur along the image motion during the exposure and the camera image model
+  of :mod:`ekfslam_edu.imaging` calibrated on real photos by :mod:`ekfslam_edu.twin` (lens blur,
+  vignetting, exposure jitter, a gamma tone curve, read and shot noise, JPEG compression).
+
+The world is imperfect the way a real robot is, each imperfection a documented :class:`SimConfig` field,
+and the files hold only what a real user would know (the truth is in ``sim.json``): ``camera.json`` is the
+result of calibrating rendered ChArUco views of the true camera (``calibration_views``), with the mount
+``T_rc`` as measured with a ruler (the true one is off by ``mount_error_*``); robot.json states the
+nominal wheel radius and wheelbase (the true radii are off by ``radius_error``, the effective wheelbase by
+``wheelbase_error``); frames are exposed ``camera_latency`` (± ``camera_jitter``) before the encoder
+sample they are stamped with; and a marker is now and then misread as another id
+(``misread_probability``).
 
 All randomness comes from one ``np.random.default_rng(seed)``, consumed in a fixed order, so
 ``python -m ekfslam_edu simulate --seed 0 --out DIR`` rewrites the bundled run byte for byte (on the
@@ -59,10 +69,11 @@ class SimConfig:
     curvature_slowdown: float = 0.6    # v = v_max / (1 + c |κ|)
     ramp: float = 2.0                  # s of acceleration at the start and braking at the end
     # robot
-    wheelbase: float = 0.30            # m (nominal = true)
+    wheelbase: float = 0.30            # m, nominal (what robot.json states)
+    wheelbase_error: float = 0.02      # effective wheelbase = nominal * (1 + e) (UMBmark: 1-3 %)
     wheel_radius: float = 0.035        # m, nominal
     ticks_per_rev: int = 1024
-    radius_error: tuple = (0.0022, 0.0004)   # true radius = nominal * (1 + e), (left, right)
+    radius_error: tuple = (0.0030, -0.0020)  # true radius = nominal * (1 + e), (left, right): 0.5 % ratio
     slip_sigma: float = 0.008          # stationary std of the slowly varying slip fraction
     slip_tau: float = 1.5              # s, correlation time of the slip
     slip_white: float = 0.01           # white slip fraction per sample
@@ -74,17 +85,35 @@ class SimConfig:
     cam_height: float = 0.55           # m above the floor
     cam_pitch_deg: float = 32.0        # down from horizontal
     cam_forward: float = 0.10          # m ahead of the wheel axle
+    # the true mount differs from the ruler-measured nominal one (cam_height/pitch/forward, in camera.json)
+    mount_error_xyz: tuple = (0.004, -0.003, 0.005)     # m, robot frame: camera centre offset
+    mount_error_rpy_deg: tuple = (0.2, -0.3, 0.25)      # deg, roll/pitch/yaw about robot x/y/z
+    # timing: a frame is exposed camera_latency ± camera_jitter (std) before the encoder sample it is stamped with
+    camera_latency: float = 0.030      # s
+    camera_jitter: float = 0.004       # s
+    misread_probability: float = 0.001  # per marker within 2 m per frame: its cells read as another id
+    # camera calibration the filter-side camera.json comes from (rendered ChArUco views of the true camera)
+    calibration_views: int = 12
+    calibration_board: str = "charuco:5x7:0.04:0.02:DICT_6X6_250"
+    # image model (ekfslam_edu.imaging.ImageModel), calibrated against real photos (ekfslam_edu.twin)
     exposure: float = 0.012            # s, for motion blur
-    lens_blur_sigma: float = 0.55      # px
-    noise_sigma: float = 2.2           # DN, Gaussian sensor noise
+    lens_blur_sigma: float = 0.4       # px
+    noise_sigma: float = 1.5           # DN, Gaussian read noise
+    shot_noise: float = 0.02           # DN² per DN: photon noise
+    tone_gamma: float = 2.2            # DN = black + (white - black) E^(1/γ)
+    black_level: float = 0.0           # DN of no light
+    white_level: float = 222.0         # DN of lit white paper (E = 1)
     vignetting: float = 0.35           # brightness loss at the image corners
-    jpeg_quality: int = 60
+    jpeg_quality: int = 60             # the real photos are q95; 60 keeps data/ small (see data/README.md)
+    ink_reflectance: float = 0.03      # printed markers (the photos' toner / paper DN)
+    paper_reflectance: float = 0.86
     # floor texture
     texture_res: float = 0.002         # m per texture pixel
     texture_margin: float = 2.5        # m of floor around the room
     supersample: int = 2
     # filter noise the bundled run recommends for its odometry (see data/README.md)
-    odometry_k: float = 0.04
+    # odometry k (robot.json) is fitted to the run over windows of this length (see fit_odometry_k)
+    odometry_k_window: float = 1.0     # s
     # the robot's top wheel speed, stated in robot.json: the loader rejects encoder increments beyond it
     max_wheel_speed: float = 1.0       # m/s (the path drives at most v_max = 0.28 m/s plus the turn)
 
@@ -97,11 +126,62 @@ class SimConfig:
 NOISE_FIT_BINS = (np.arange(0.0, 3.01, 0.25), np.arange(0.0, 1.01, 0.1))
 
 
+def nominal_mount(cfg: SimConfig) -> np.ndarray:
+    """``T_rc`` as measured with a ruler: height, pitch and forward offset of the design."""
+    return mount_transform(cfg.cam_height, math.radians(cfg.cam_pitch_deg), cfg.cam_forward)
+
+
 def make_camera(cfg: SimConfig) -> Camera:
+    """The true camera: intrinsics, distortion and the true mount (the nominal one off by ``mount_error_*``)."""
+    from scipy.spatial.transform import Rotation
+
     f = cfg.focal
     K = np.array([[f, 0.0, (cfg.width - 1) / 2.0 + 3.2], [0.0, f * 1.002, (cfg.height - 1) / 2.0 - 2.1], [0, 0, 1.0]])
-    T_rc = mount_transform(cfg.cam_height, math.radians(cfg.cam_pitch_deg), cfg.cam_forward)
+    T_rc = nominal_mount(cfg)
+    T_rc[:3, :3] = Rotation.from_euler("xyz", cfg.mount_error_rpy_deg, degrees=True).as_matrix() @ T_rc[:3, :3]
+    T_rc[:3, 3] += np.asarray(cfg.mount_error_xyz, float)
     return Camera(K=K, dist=np.array(cfg.dist), width=cfg.width, height=cfg.height, T_rc=T_rc)
+
+
+def image_model(cfg: SimConfig):
+    """The camera image model (:class:`ekfslam_edu.imaging.ImageModel`) of the config."""
+    from ekfslam_edu.imaging import ImageModel
+    return ImageModel(lens_blur_sigma=cfg.lens_blur_sigma, vignetting=cfg.vignetting, tone_gamma=cfg.tone_gamma,
+                      black_level=cfg.black_level, white_level=cfg.white_level, read_noise=cfg.noise_sigma,
+                      shot_noise=cfg.shot_noise, jpeg_quality=cfg.jpeg_quality)
+
+
+def calibrate_camera(cfg: SimConfig, camera: Camera, rng):
+    """What a user does before the run: print a ChArUco board (``calibration_board``), take
+    ``calibration_views`` photos of it with the (true) camera at random poses 0.3-0.6 m away, and calibrate.
+
+    Returns ``(result, edge_offset_px)``: the :class:`ekfslam_edu.calibration.CalibrationResult` of
+    :func:`ekfslam_edu.calibration.calibrate_charuco` and the front end's edge correction measured on the
+    same views (:func:`ekfslam_edu.calibration.edge_offset_px`). The views go through the same image model
+    as the frames (:func:`ekfslam_edu.twin.render_board_view`).
+    """
+    from scipy.spatial.transform import Rotation
+
+    from ekfslam_edu import calibration, twin
+
+    spec = calibration.BoardSpec.parse(cfg.calibration_board)
+    centre = np.array([spec.squares_x, spec.squares_y, 0.0]) * spec.square_length / 2
+    model = image_model(cfg)
+    images = []
+    for _ in range(cfg.calibration_views):
+        # tilted up to ~40° about a random in-plane axis, the board somewhere in the field of view
+        axis = rng.uniform(-np.pi, np.pi)
+        tilt = rng.uniform(0.15, 0.7)
+        R = Rotation.from_rotvec(tilt * np.array([math.cos(axis), math.sin(axis), 0.0])) \
+            * Rotation.from_rotvec([0.0, 0.0, rng.uniform(-0.5, 0.5)])
+        depth = rng.uniform(0.3, 0.6)
+        aim = np.array([rng.uniform(-0.25, 0.25) * depth, rng.uniform(-0.18, 0.18) * depth, depth])
+        tvec = aim - R.apply(centre)
+        images.append(twin.render_board_view(camera.K, camera.dist, (camera.width, camera.height), R.as_rotvec(),
+                                             tvec, rng, spec, model, twin.TWIN_PRINT_MODEL, ss=3))
+    res = calibration.calibrate_charuco(images, spec)
+    usable = [im for im, v in zip(images, res.views, strict=True) if v.usable]
+    return res, calibration.edge_offset_px(usable, spec, res.K, res.dist)
 
 
 # ------------------------------------------------------------------ path and trajectory
@@ -164,7 +244,7 @@ def wheel_ground_displacements(poses, wheelbase):
 
 def encoder_ticks(cfg: SimConfig, poses, rng):
     """Cumulative integer ticks of both wheels: true radii off nominal and random slip."""
-    gl, gr = wheel_ground_displacements(poses, cfg.wheelbase)
+    gl, gr = wheel_ground_displacements(poses, cfg.wheelbase * (1.0 + cfg.wheelbase_error))
     dt = 1.0 / cfg.encoder_rate
     a = math.exp(-dt / cfg.slip_tau)
     out = []
@@ -283,8 +363,8 @@ def make_floor(cfg: SimConfig, markers, yaws, rng, bounds=None) -> Floor:
         col = np.floor((u + 0.5 * L) / L * n).astype(int)
         row = np.floor((0.5 * L - v) / L * n).astype(int)
         inside = (col >= 0) & (col < n) & (row >= 0) & (row < n)
-        val = np.where(paper, 0.86, -1.0).astype(np.float32)
-        val[inside] = np.where(bits[row[inside], col[inside]] > 0, 0.86, 0.05)
+        val = np.where(paper, cfg.paper_reflectance, -1.0).astype(np.float32)
+        val[inside] = np.where(bits[row[inside], col[inside]] > 0, cfg.paper_reflectance, cfg.ink_reflectance)
         block = val.reshape(i1 - i0, ss, j1 - j0, ss)
         cover = paper.reshape(i1 - i0, ss, j1 - j0, ss).mean(axis=(1, 3)).astype(np.float32)
         mean_val = np.where(block >= 0, block, 0).sum(axis=(1, 3)) / np.maximum(cover * ss * ss, 1)
@@ -331,6 +411,7 @@ class Renderer:
         rr = ((uu - camera.K[0, 2]) ** 2 + (vv - camera.K[1, 2]) ** 2) / (0.25 * (W * W + H * H))
         self._vignette = cv2.resize((1.0 - cfg.vignetting * rr).astype(np.float32), (W, H),
                                     interpolation=cv2.INTER_AREA)
+        self.image_model = image_model(cfg)
 
     def _camera_in_world(self, pose):
         x, y, th = pose
@@ -417,20 +498,57 @@ class Renderer:
             k[i + 1, j + 1] += fx_ * fy_
         return k / k.sum()
 
-    def render(self, pose, v=0.0, omega=0.0, rng=None, gain=1.0) -> np.ndarray:
-        """The 8-bit grayscale camera image (before JPEG) at ``pose`` moving with ``v`` m/s, ``ω`` rad/s."""
-        cam = self.cfg
+    def paint_misread(self, img, pose, centre_xy, yaw, bits) -> None:
+        """Overwrite, in the supersampled radiance ``img``, the inner cells of the marker at ``centre_xy``
+        with the pattern ``bits`` (another id's): dirt or glare that makes the decoder read that id."""
+        cfg, ss = self.cfg, self.cfg.supersample
+        n = bits.shape[0]
+        L = cfg.marker_length
+        c, s = math.cos(yaw), math.sin(yaw)
+        x, y, th = pose
+        ct, st = math.cos(th), math.sin(th)
+
+        def pix(u, v):         # marker-frame (u right, v up the print) → supersampled pixel
+            wx, wy = centre_xy[0] + c * u - s * v, centre_xy[1] + s * u + c * v
+            dx, dy = wx - x, wy - y
+            return self.camera.project([[ct * dx + st * dy, -st * dx + ct * dy, 0.0]])[0] * ss + 0.5 * (ss - 1)
+
+        # the paper's radiance just outside the black square is the local light: the cells' white and black
+        paper_pt = pix(0.0, 0.5 * L + 0.5 * cfg.paper_margin)
+        if not np.all(np.isfinite(paper_pt)):
+            return
+        paper_pt = np.clip(np.rint(paper_pt).astype(int), 0, np.array(img.shape[::-1]) - 1)
+        white = float(img[paper_pt[1], paper_pt[0]])
+        black = white * cfg.ink_reflectance / cfg.paper_reflectance
+        for i in range(1, n - 1):
+            for j in range(1, n - 1):
+                u0, u1 = -0.5 * L + j * L / n, -0.5 * L + (j + 1) * L / n
+                v0, v1 = 0.5 * L - i * L / n, 0.5 * L - (i + 1) * L / n
+                quad = np.array([pix(u0, v0), pix(u1, v0), pix(u1, v1), pix(u0, v1)])
+                if not np.all(np.isfinite(quad)):
+                    return
+                cv2.fillConvexPoly(img, np.rint(quad * 16).astype(np.int32), white if bits[i, j] > 0 else black,
+                                   lineType=cv2.LINE_AA, shift=4)
+
+    def render(self, pose, v=0.0, omega=0.0, rng=None, gain=1.0, misread=None) -> np.ndarray:
+        """The 8-bit grayscale camera image (before JPEG) at ``pose`` moving with ``v`` m/s, ``ω`` rad/s.
+
+        ``misread``: ``(centre_xy, yaw, bits)`` of a marker to paint with another id's cells (see
+        :meth:`paint_misread`). After the optics (radiance, motion blur) the camera image model
+        (:func:`ekfslam_edu.imaging.sensor_image`: lens blur, vignetting, tone curve, noise) makes the DN;
+        exposure 1 is white paper under light 1, times the frame's exposure ``gain``.
+        """
+        from ekfslam_edu.imaging import sensor_image
+
         img = self.radiance(pose)
+        if misread is not None:
+            self.paint_misread(img, pose, *misread)
         img = cv2.resize(img, (self.camera.width, self.camera.height), interpolation=cv2.INTER_AREA)
         k = self._blur_kernel(pose, v, omega)
         if k is not None:
             img = cv2.filter2D(img, -1, k, borderType=cv2.BORDER_REFLECT)
-        if cam.lens_blur_sigma > 0:
-            img = cv2.GaussianBlur(img, (0, 0), cam.lens_blur_sigma)
-        img = img * (255.0 * gain) * self._vignette
-        if rng is not None and cam.noise_sigma > 0:
-            img = img + rng.standard_normal(img.shape).astype(np.float32) * cam.noise_sigma
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        exposure = img * np.float32(gain / self.cfg.paper_reflectance)
+        return sensor_image(exposure, self.image_model, rng, vignette=self._vignette)
 
 
 # ------------------------------------------------------------------ writing a run
@@ -442,6 +560,37 @@ def _check_config(cfg: SimConfig) -> None:
     if isinstance(cfg.jpeg_quality, bool) or not isinstance(cfg.jpeg_quality, (int, np.integer)) \
             or not 1 <= cfg.jpeg_quality <= 100:
         raise ValueError(f"--jpeg-quality: must be an integer in 1..100, got {cfg.jpeg_quality}")
+
+
+def fit_odometry_k(t, poses, ticks_l, ticks_r, metres_per_tick: float, wheelbase: float, window: float) -> float:
+    """The odometry noise ``k`` (Σ_u = diag((kΔs_l)², (kΔs_r)²) per encoder sample) fitted against the truth.
+
+    Over consecutive windows of ``window`` s, the wheel displacements the nominal model reads from the
+    ticks are compared with those the true motion implies for the nominal wheelbase (arc and heading
+    change from the ground-truth poses); ``k² = Σ e² / Σ Σ_i Δs_i²`` per wheel, the larger wheel's
+    ``k`` is returned. The errors are correlated (radius and wheelbase errors are systematic, the slip
+    has a 1.5 s correlation time), so ``k`` grows with the window: 1 s is about how long the filter,
+    whose measurement noise covers the far bins' errors, takes to pull the pose back (data/README.md
+    lists k and the pose NEES for other windows).
+    """
+    n = max(1, int(round(window / float(t[1] - t[0]))))
+    ia = np.arange(0, t.size - n, n)
+    ib = ia + n
+    A, B = poses[ia], poses[ib]
+    dth = (B[:, 2] - A[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    mid = A[:, 2] + dth / 2
+    chord = (B[:, 0] - A[:, 0]) * np.cos(mid) + (B[:, 1] - A[:, 1]) * np.sin(mid)
+    arc = chord / np.sinc(dth / (2 * np.pi))
+    k2 = []
+    for ticks, sign in ((ticks_l, -1.0), (ticks_r, 1.0)):
+        ds = np.diff(ticks).astype(float) * metres_per_tick
+        cum = np.concatenate([[0.0], np.cumsum(ds)])
+        sq = np.concatenate([[0.0], np.cumsum(ds * ds)])
+        var = sq[ib] - sq[ia]
+        e = (cum[ib] - cum[ia]) - (arc + sign * 0.5 * wheelbase * dth)
+        moving = var > 1e-10
+        k2.append(float(np.sum(e[moving] ** 2) / np.sum(var[moving])))
+    return math.sqrt(max(k2))
 
 
 def _noise_fit(frame_poses, markers, obs_by_frame, camera: Camera, marker_length: float) -> dict:
@@ -488,6 +637,10 @@ def _write_run(out: Path, seed: int, cfg: SimConfig, observations: bool, progres
     ticks_l, ticks_r = encoder_ticks(cfg, poses, rng)
     floor = make_floor(cfg, markers, yaws, rng)
     renderer = Renderer(cfg, camera, floor)
+    # what the user knows of the camera: a ChArUco calibration of it and the ruler-measured mount
+    calib, edge_offset = calibrate_camera(cfg, camera, np.random.default_rng([seed, 1]))
+    belief = Camera(K=calib.K, dist=calib.dist, width=cfg.width, height=cfg.height, T_rc=nominal_mount(cfg))
+    timing_rng, misread_rng = np.random.default_rng([seed, 2]), np.random.default_rng([seed, 3])
 
     th = (poses[:, 2] + np.pi) % (2 * np.pi) - np.pi
     (out / "encoders.csv").write_text("t,ticks_l,ticks_r\n" + "".join(
@@ -496,17 +649,34 @@ def _write_run(out: Path, seed: int, cfg: SimConfig, observations: bool, progres
         f"{ti:.3f},{x:.6f},{y:.6f},{a:.6f}\n" for ti, (x, y), a in zip(t, poses[:, :2], th, strict=True)))
     (out / "markers.csv").write_text("id,x,y,yaw\n" + "".join(
         f"{mid},{markers[mid][0]:.6f},{markers[mid][1]:.6f},{yaws[mid]:.6f}\n" for mid in sorted(markers)))
-    cam = camera.to_dict()
-    cam.update({"dictionary": cfg.dictionary, "marker_length": cfg.marker_length})
+    cam = belief.to_dict()
+    cam.update({"dictionary": cfg.dictionary, "marker_length": cfg.marker_length,
+                "edge_offset_px": round(edge_offset, 4), "calibration_rms_px": round(calib.rms, 4),
+                "calibration_views": sum(1 for vi in calib.views if vi.usable),
+                "calibration_board": cfg.calibration_board})
     (out / "camera.json").write_text(json.dumps(cam, indent=2) + "\n")
 
-    fe = aruco.MarkerFrontEnd(camera, cfg.marker_length, cfg.dictionary) if observations else None
+    fe = aruco.MarkerFrontEnd(belief, cfg.marker_length, cfg.dictionary,
+                              edge_offset_px=round(edge_offset, 4)) if observations else None
     frame_idx = np.arange(0, t.size, cfg.camera_every)
-    frame_rows, obs_rows, obs_by_frame = [], [], {}
+    frame_rows, obs_rows, obs_by_frame, misreads = [], [], {}, []
+    n_ids = len(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cfg.dictionary)).bytesList)
     for k, i in enumerate(tqdm(frame_idx, desc="render" + (" + detect" if fe else ""), disable=not progress,
                                unit="frame")):
         gain = 1.0 + 0.03 * rng.standard_normal()
-        img = renderer.render(poses[i], v[i], omega[i], rng=rng, gain=gain)
+        # the frame was exposed before its (encoder-clock) stamp t[i]: latency and jitter
+        te = min(max(t[i] - cfg.camera_latency + cfg.camera_jitter * timing_rng.standard_normal(), 0.0), t[-1])
+        pose_e = np.array([np.interp(te, t, poses[:, j]) for j in range(3)])
+        misread = None
+        if cfg.misread_probability > 0:
+            near = [mid for mid, r in markers_in_view(camera, pose_e, markers, 0.5 * cfg.marker_length) if r <= 2.0]
+            hit = [mid for mid in near if misread_rng.uniform() < cfg.misread_probability]
+            if hit:
+                wrong = int(misread_rng.choice([j for j in range(n_ids) if j != hit[0]]))
+                misread = (markers[hit[0]], yaws[hit[0]], marker_bits(cfg.dictionary, wrong))
+                misreads.append({"frame": k, "id": int(hit[0]), "painted_as": wrong})
+        img = renderer.render(pose_e, float(np.interp(te, t, v)), float(np.interp(te, t, omega)), rng=rng,
+                              gain=gain, misread=misread)
         name = f"frames/{k:06d}.jpg"
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(cfg.jpeg_quality)])
         if not ok:
@@ -520,13 +690,16 @@ def _write_run(out: Path, seed: int, cfg: SimConfig, observations: bool, progres
     (out / "frames.csv").write_text("index,t,file\n" + "".join(frame_rows))
     (out / "observations.csv").write_text("frame_index,t,id,r,phi\n" + "".join(obs_rows))
 
-    noise = {"k": cfg.odometry_k}
+    # the truth as written (the files' rounding), so the fits are the ones a reader of the run would get
+    written = lambda a, digits: np.array([float(f"{x:.{digits}f}") for x in np.ravel(a)]).reshape(np.shape(a))  # noqa: E731
+    truth_w = np.column_stack([written(poses[:, :2], 6), np.unwrap(written(th, 6))])
+    k = fit_odometry_k(written(t, 3), truth_w, ticks_l, ticks_r, cfg.metres_per_tick, cfg.wheelbase,
+                       cfg.odometry_k_window)
+    noise = {"k": float(f"{k:.2g}")}
     if fe is not None:
-        # the truth as written (the files' rounding), so the fit is the one a reader of the run would get
-        written = lambda a, digits: np.array([float(f"{x:.{digits}f}") for x in np.ravel(a)]).reshape(np.shape(a))  # noqa: E731
         frame_poses = np.column_stack([written(poses[frame_idx, :2], 6), written(th[frame_idx], 6)])
         true_map = {mid: written(markers[mid], 6) for mid in markers}
-        noise.update(_noise_fit(frame_poses, true_map, obs_by_frame, camera, cfg.marker_length))
+        noise.update(_noise_fit(frame_poses, true_map, obs_by_frame, belief, cfg.marker_length))
     else:
         noise.update({"k_r": 0.02, "k_phi": 0.02, "sigma_r_min": 0.01, "sigma_phi_min": 0.01})
     robot = {"wheelbase": cfg.wheelbase, "metres_per_tick_l": cfg.metres_per_tick,
@@ -536,7 +709,14 @@ def _write_run(out: Path, seed: int, cfg: SimConfig, observations: bool, progres
              "max_wheel_speed": cfg.max_wheel_speed, "noise": noise}
     (out / "robot.json").write_text(json.dumps(robot, indent=2) + "\n")
     sim = {"seed": int(seed), "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-           "opencv": cv2.__version__, "numpy": np.__version__}
+           "opencv": cv2.__version__, "numpy": np.__version__,
+           # the hidden truth the files do not tell the filter
+           "true_camera": camera.to_dict(), "true_wheelbase": cfg.wheelbase * (1.0 + cfg.wheelbase_error),
+           "calibration": {"K": calib.K.tolist(), "dist": calib.dist.tolist(), "rms_px": calib.rms,
+                           "std_fx_fy_cx_cy": calib.std[:4].tolist(), "edge_offset_px": edge_offset,
+                           "views": [{"usable": vi.usable, "reason": vi.reason, "corners": vi.n_corners}
+                                     for vi in calib.views]},
+           "misreads": misreads}
     (out / "sim.json").write_text(json.dumps(sim, indent=2) + "\n")
 
 
