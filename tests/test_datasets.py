@@ -5,7 +5,6 @@ import shutil
 import numpy as np
 import pytest
 
-from ekfslam_edu import datasets
 from ekfslam_edu.datasets import DEFAULT_RUN, load_run
 from ekfslam_edu.camera import Camera, Observation
 
@@ -15,10 +14,12 @@ def run():
     return load_run()
 
 
-def test_default_run_is_found_next_to_the_package(monkeypatch, tmp_path):
-    monkeypatch.chdir(tmp_path)                       # never the cwd
-    assert DEFAULT_RUN == datasets.Path(datasets.__file__).resolve().parents[1] / "data" / "room"
-    assert load_run().path == DEFAULT_RUN
+def test_default_run_is_found_next_to_the_package_not_the_cwd(monkeypatch, tmp_path):
+    (tmp_path / "data" / "room").mkdir(parents=True)  # a decoy where a cwd-relative lookup would look
+    monkeypatch.chdir(tmp_path)
+    run = load_run()
+    assert run.path.is_absolute() and tmp_path not in run.path.parents
+    assert run.n_frames > 1000 and (run.path / "encoders.csv").is_file()
 
 
 def test_bundled_run_shapes_and_values(run):

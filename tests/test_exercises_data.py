@@ -51,7 +51,7 @@ def test_ch00_dead_reckon_mistakes():
 
     def old_heading(start, ds_l, ds_r, b):
         poses = [np.array(start, dtype=float)]
-        for dl, dr in zip(ds_l, ds_r):
+        for dl, dr in zip(ds_l, ds_r, strict=True):
             x, y, th = poses[-1]
             ds = 0.5 * (dl + dr)
             poses.append(np.array([x + ds * np.cos(th), y + ds * np.sin(th),

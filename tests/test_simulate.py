@@ -29,6 +29,7 @@ def test_simulate_is_reproducible_from_its_seed(tmp_path):
     assert run.n_frames == 31 and run.encoder_t.size == 151
 
 
+@pytest.mark.slow
 def test_different_seeds_give_different_worlds():
     cfg = simulate.SimConfig()
     cam = simulate.make_camera(cfg)
