@@ -287,3 +287,17 @@ def test_run_dispatches_mrclam_folders_and_names_both_layouts(ds, tmp_path, caps
     assert cli_main(["run", str(empty), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "encoders.csv" in err[0] and "Barcodes.dat" in err[0]
+
+
+def test_command_gaps_are_bridged_by_holding_the_command(tmp_path):
+    folder = make_dataset(tmp_path / "gap", gz=False)
+    p = folder / "Robot1_Odometry.dat"
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(lines[:500] + lines[560:]) + "\n")      # 0.6 s without commands
+    rb = mrclam.load_robot(folder, 1)
+    assert rb.odometry_gaps["count"] == 1 and rb.odometry_gaps["longest_s"] == pytest.approx(0.61, abs=1e-6)
+    ev = mrclam_fit.hold_versus_stop(rb)
+    assert ev["gaps"] == 1 and ev["hold_error_m"] < 1e-3 < 0.05 < ev["stop_error_m"]
+    s = rb.events()
+    poses = dead_reckoning(rb.truth_at(s.t[0]), s.ds_l, s.ds_r, rb.wheelbase)
+    assert np.hypot(*(poses[-1, :2] - rb.truth_at(s.t[-1])[:2])) < 1e-3   # the hold keeps the circle
