@@ -250,8 +250,7 @@ class EKFSLAM:
         if abs(phi) > self.MAX_ABS_BEARING:
             raise ValueError(f"phi={phi!r} is not a usable bearing: |phi| must be <= {self.MAX_ABS_BEARING:g} rad")
         z = np.array([r, wrap_angle(phi)])
-        with np.errstate(over="ignore"):
-            Q = self._noise(r, float(z[1])) if Q is None else check_measurement_cov(Q)
+        Q = self._noise(r, float(z[1])) if Q is None else check_measurement_cov(Q)   # float products: inf, no raise
         if not math.isfinite(Q[0, 0] + Q[1, 1]):
             raise ValueError(f"the noise model's Q at r={r!r} overflows: k_r={self.k_r!r}, k_phi={self.k_phi!r} "
                              "or r are too large")
@@ -272,8 +271,8 @@ class EKFSLAM:
         nu = z - z_hat
         nu[1] = wrap_angle(float(nu[1]))
         with np.errstate(over="ignore", invalid="ignore"):
-            PHt = P[:n, cols] @ H_nu.T                      # Σ H_tᵀ (n x 2)
-            S = H_nu @ PHt[cols] + Q                        # S = H_t Σ H_tᵀ + Q
+            PHt = P[:n].take(cols, axis=1) @ H_nu.T         # Σ H_tᵀ (n x 2) from the five columns
+            S = H_nu @ PHt.take(cols, axis=0) + Q           # S = H_t Σ H_tᵀ + Q
             S = 0.5 * (S + S.T)
             L = numerics.cholesky_2x2(S, f"innovation covariance S of marker {marker_id}")  # S = L Lᵀ
             w = numerics.whiten(L, nu)                      # νᵀ S⁻¹ ν = wᵀ w
