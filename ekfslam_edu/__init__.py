@@ -15,6 +15,9 @@ The modules follow the course:
 - :mod:`ekfslam_edu.accuracy`    the front end's observations against a run's ground truth
 - :mod:`ekfslam_edu.simulate`    the simulator that recorded ``data/room``
 - :mod:`ekfslam_edu.datasets`    loading and validating a recorded run
+- :mod:`ekfslam_edu.mrclam`      the UTIAS MR.CLAM real-robot loader (commanded odometry, Vicon truth)
+- :mod:`ekfslam_edu.mrclam_fit`  fitting odometry k and measurement noise to an MR.CLAM robot against Vicon
+- :mod:`ekfslam_edu.mrclam_run`  EKF-SLAM on an MR.CLAM robot (``run DIR --robot N``), summary vs Vicon
 - :mod:`ekfslam_edu.pipeline`    frames → ArUco → EKF-SLAM (``python -m ekfslam_edu run``)
 - :mod:`ekfslam_edu.monte_carlo` NEES/NIS consistency over Monte Carlo runs
 - :mod:`ekfslam_edu.bench`       textbook vs efficient filter timing

@@ -301,3 +301,34 @@ def test_command_gaps_are_bridged_by_holding_the_command(tmp_path):
     s = rb.events()
     poses = dead_reckoning(rb.truth_at(s.t[0]), s.ds_l, s.ds_r, rb.wheelbase)
     assert np.hypot(*(poses[-1, :2] - rb.truth_at(s.t[-1])[:2])) < 1e-3   # the hold keeps the circle
+
+
+# ------------------------------------------------------------------ the chapter 08 exercise checks
+def test_ch08_checks_pass_the_package(capsys):
+    from ekfslam_edu.exercises import ch08_real_robot as ch08
+    assert ch08.check_commands_to_wheels(mrclam.wheel_displacements)
+    assert ch08.check_fit_k(lambda eps, var1: np.sqrt(np.mean(eps ** 2 / var1)))
+    assert capsys.readouterr().out.count("✓") == 2
+
+
+@pytest.mark.parametrize("wrong,hint", [
+    (lambda v, w, dt, b: ((v + w * b / 2) * dt, (v - w * b / 2) * dt), "swapped"),
+    (lambda v, w, dt, b: ((v - w * b) * dt, (v + w * b) * dt), "half the wheel base"),
+    (lambda v, w, dt, b: (v - w * b / 2, v + w * b / 2), "multiply by dt"),
+])
+def test_ch08_commands_check_names_typical_mistakes(wrong, hint):
+    from ekfslam_edu.exercises import ExerciseFailed
+    from ekfslam_edu.exercises import ch08_real_robot as ch08
+    with pytest.raises(ExerciseFailed, match=hint):
+        ch08.check_commands_to_wheels(wrong)
+
+
+@pytest.mark.parametrize("wrong,hint", [
+    (lambda eps, var1: np.mean(eps ** 2 / var1), "k²"),
+    (lambda eps, var1: np.sqrt(np.mean(eps ** 2) / np.mean(var1)), "window by window"),
+])
+def test_ch08_fit_k_check_names_typical_mistakes(wrong, hint):
+    from ekfslam_edu.exercises import ExerciseFailed
+    from ekfslam_edu.exercises import ch08_real_robot as ch08
+    with pytest.raises(ExerciseFailed, match=hint):
+        ch08.check_fit_k(wrong)
