@@ -222,7 +222,14 @@ class Run:
 
 
 def _read_frame(p: Path, i: int, camera: Camera) -> np.ndarray:
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+    try:
+        data = np.fromfile(p, dtype=np.uint8)
+    except OSError as e:
+        raise ValueError(f"{p}: frame {i} cannot be read ({e.strerror or e})") from None
+    # libjpeg decodes a cut-short JPEG without an error (grey below the cut): require its end marker
+    if p.suffix.lower() in (".jpg", ".jpeg") and not (data.size >= 4 and data[-2] == 0xFF and data[-1] == 0xD9):
+        raise ValueError(f"{p}: frame {i} cannot be read: not a complete JPEG (no end-of-image marker; cut short?)")
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if img is None:
         raise ValueError(f"{p}: frame {i} cannot be read as an image")
     if img.shape != (camera.height, camera.width):

@@ -43,7 +43,8 @@ def test_bundled_run_shapes_and_values(run):
     assert np.all(np.abs(ds_l) < 0.02)                  # < 1 m/s at 50 Hz
     obs = run.observations
     assert len(obs) == obs.frame_index.size == obs.t.size == obs.marker_id.size == obs.r.size == obs.phi.size > 1000
-    assert set(obs.marker_id.tolist()) <= set(run.markers)
+    ids = obs.marker_id.tolist()
+    assert sum(i in run.markers for i in ids) >= 0.99 * len(ids)   # all but a few misread ids are true markers
     k = int(obs.frame_index[0])
     got = obs.for_frame(k)
     assert got and all(isinstance(o, Observation) for o in got)

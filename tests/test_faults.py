@@ -13,7 +13,7 @@ import pytest
 
 from ekfslam_edu import simulate
 from ekfslam_edu.__main__ import main
-from ekfslam_edu.datasets import DEFAULT_RUN
+from ekfslam_edu.datasets import DEFAULT_RUN, load_run
 
 N_FRAMES = 20
 
@@ -187,6 +187,15 @@ def test_an_unreadable_frame_during_the_run(tmp_path, capsys):
     fails(capsys, ["run", str(d), "--out", str(tmp_path / "fig"), "--no-progress"], "000012.jpg", "cannot be read")
 
 
+def test_a_cut_short_frame(tmp_path, capsys):
+    d = small_run(tmp_path)
+    p = d / "frames" / "000009.jpg"
+    data = p.read_bytes()
+    p.unlink()
+    p.write_bytes(data[: len(data) // 2])                     # decodes without an error, grey below the cut
+    fails(capsys, ["run", str(d), "--out", str(tmp_path / "fig"), "--no-progress"], "000009.jpg", "cut short")
+
+
 # ------------------------------------------------------------------ arguments, checked before any work
 @pytest.fixture
 def no_work(monkeypatch):
@@ -239,6 +248,7 @@ def test_simulate_refuses_an_existing_run_and_replaces_it_whole(tmp_path, capsys
     assert (out / "observations.csv").read_text() == "stale\n"
     assert main(args + ["--force"]) == 0
     assert (out / "observations.csv").read_text() == "frame_index,t,id,r,phi\n"   # replaced, not merged
+    assert load_run(out).n_frames == 26 and len(load_run(out).observations) == 0    # and it loads
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]                   # no temporary left
 
 

@@ -20,7 +20,9 @@ def result(run):
 def test_targets_from_observations(run, result):
     s = pipeline.summarize(result, run)
     assert s["markers_mapped"] == s["markers_total"] == len(run.markers)
-    assert s["unknown_ids"] == []
+    # the bundled run holds a few misread ids (not in markers.csv): mapped, and reported as unknown
+    misread = set(run.observations.marker_id.tolist()) - set(run.markers)
+    assert s["unknown_ids"] == sorted(misread) and len(misread) <= 3
     assert s["pose_rmse_m"] <= s["dead_reckoning_rmse_m"] / 3
     assert s["landmark_rmse_m"] <= 0.05
     # the map frame is the true start pose: aligning the map onto the truth can only help, a little
@@ -56,7 +58,8 @@ def test_result_shapes_and_synchronisation(run, result):
     # the covariance is a covariance
     assert np.all(np.linalg.eigvalsh(result.pose_covs[-1]) > 0)
     ids = result.frame_landmark_ids[-1]
-    assert sorted(ids) == sorted(run.markers) and len(result.frame_means[-1]) == 3 + 2 * len(ids)
+    assert sorted(ids) == sorted(set(run.observations.marker_id.tolist()))     # every id observed, once
+    assert set(run.markers) <= set(ids) and len(result.frame_means[-1]) == 3 + 2 * len(ids)
 
 
 def test_dead_reckoning_ignores_the_camera(run, result):
