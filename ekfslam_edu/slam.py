@@ -266,27 +266,32 @@ class EKFSLAM:
         """eq. 14-15 with ``H_t = H_ν F_i``, using only the five columns of Σ that ``F_i`` picks."""
         n, mu, P = self._n, self._mu, self._cov
         i = self._index(marker_id)
-        cols = [0, 1, 2, i, i + 1]                          # the columns H_t = H_ν F_i touches (eq. 14)
-        z_hat, H_nu = measurement._observe(mu[:3], mu[i:i + 2])  # eq. 12-13
+        cols = [0, 1, 2, i, i + 1]                               # the columns H_t = H_ν F_i touches (eq. 14)
+        z_hat, H_nu = measurement._observe(mu[:3], mu[i:i + 2])   # ẑ and H_ν (eq. 12-13)
         nu = z - z_hat
         nu[1] = wrap_angle(float(nu[1]))
         with np.errstate(over="ignore", invalid="ignore"):
-            PHt = P[:n].take(cols, axis=1) @ H_nu.T         # Σ H_tᵀ (n x 2) from the five columns
-            S = H_nu @ PHt.take(cols, axis=0) + Q           # S = H_t Σ H_tᵀ + Q
+            PHt = P[:n].take(cols, axis=1) @ H_nu.T              # Σ H_tᵀ (n x 2)
+            S = H_nu @ PHt.take(cols, axis=0) + Q                # S = H_t Σ H_tᵀ + Q
             S = 0.5 * (S + S.T)
-            L = numerics.cholesky_2x2(S, f"innovation covariance S of marker {marker_id}")  # S = L Lᵀ
-            w = numerics.whiten(L, nu)                      # νᵀ S⁻¹ ν = wᵀ w
-            nis = float(w @ w)
-            if self.gate is not None and nis > self.gate:
-                return UpdateResult(marker_id=marker_id, new_landmark=False, accepted=False, z=z,
-                                    z_hat=z_hat, innovation=nu, S=S, nis=nis)
-            W = numerics.whiten(L, PHt)                     # W = Σ H_tᵀ L⁻ᵀ, so K S Kᵀ = W Wᵀ
-            K = numerics.unwhiten_gain(L, W)                # K = Σ H_tᵀ S⁻¹ (eq. 15)
-            new_mu = mu[:n] + K @ nu                        # μ + K ν (eq. 15)
+            L = numerics.cholesky_2x2(S, f"innovation covariance S of marker {marker_id}")   # S = L Lᵀ
+            w = numerics.whiten(L, nu)
+            nis = float(w @ w)                                   # νᵀ S⁻¹ ν = wᵀ w
+            accepted = self.gate is None or nis <= self.gate     # the optional Mahalanobis gate
+            if accepted:
+                W = numerics.whiten(L, PHt)                      # W = Σ H_tᵀ L⁻ᵀ, so K S Kᵀ = W Wᵀ
+                K = numerics.unwhiten_gain(L, W)                 # K = Σ H_tᵀ S⁻¹          (eq. 15)
+                self._commit_correction(mu[:n] + K @ nu, K, W, H_nu, cols, Q, marker_id)
+        return UpdateResult(marker_id=marker_id, new_landmark=False, accepted=accepted, z=z,
+                            z_hat=z_hat, innovation=nu, S=S, nis=nis)
+
+    def _commit_correction(self, new_mu, K, W, H_nu, cols, Q, marker_id) -> None:
+        """``μ ← μ + K ν`` and ``Σ ← Σ − K S Kᵀ = Σ − W Wᵀ`` (or the Joseph form), after checking they are finite."""
+        n, P = self._n, self._cov
         # W Wᵀ = K S Kᵀ ≤ Σ, so finite W and K mean Σ − W Wᵀ cannot overflow
         if not _finite(new_mu, K):
-            raise ValueError(f"the update with marker {marker_id} (r={z[0]!r}, phi={z[1]!r}) gives a "
-                             "non-finite state: the observation or Q is too extreme")
+            raise ValueError(f"the update with marker {marker_id} gives a non-finite state: "
+                             "the observation or Q is too extreme")
         new_mu[2] = wrap_angle(float(new_mu[2]))
         if self.joseph:
             out = self._joseph_scratch(n)
@@ -295,10 +300,8 @@ class EKFSLAM:
                 raise ValueError(f"the Joseph-form update with marker {marker_id} gives a non-finite Σ")
             P[:n, :n] = out
         else:
-            self._downdate(P, W, n)                         # Σ ← Σ − K S Kᵀ = Σ − W Wᵀ (eq. 15)
-        mu[:n] = new_mu
-        return UpdateResult(marker_id=marker_id, new_landmark=False, accepted=True, z=z,
-                            z_hat=z_hat, innovation=nu, S=S, nis=nis)
+            self._downdate(P, W, n)
+        self._mu[:n] = new_mu
 
     def _joseph_scratch(self, n) -> np.ndarray:
         if self._scratch is None or self._scratch.shape[0] < n:
