@@ -863,3 +863,35 @@ def sensor_ambiguity(true_poses, observations, true_markers: dict, noise, gate_p
         amb += int(np.sum(d2 <= gate) >= 2)
     n = max(len(obs), 1)
     return {"nearest_correct": ok / n, "ambiguous": amb / n, "n_observations": len(obs)}
+
+
+# ------------------------------------------------------------------ for the pipeline (python -m ekfslam_edu run --association)
+def step(slam, association: Association, log: AssociationLog, observations, true_ids=None) -> list:
+    """One frame for a pipeline: associate, update, apply the quality rule, score against the true ids.
+
+    ``true_ids`` default to the observations' own ids (what the front end read). Returns the filter's
+    ``UpdateResult`` of every observation used (rejected ones have none).
+    """
+    observations = list(observations)
+    true_ids = [int(o[0]) for o in observations] if true_ids is None else list(true_ids)
+    before = slam.landmark_ids
+    outcomes = association.process(slam, observations)
+    log.record(slam, outcomes, true_ids, before)
+    return [o.result for o in outcomes if o.result is not None]
+
+
+def map_by_true_id(log: AssociationLog, slam, true_markers: dict):
+    """The final map keyed by true id: each true marker's representative landmark (see
+    :meth:`AssociationLog.summary`) with its covariance, for summaries that compare maps by id."""
+    rep = log.summary(slam, true_markers)["representatives"]
+    lms = slam.landmarks
+    return ({t: lms[lid] for t, lid in rep.items()}, {t: slam.landmark_cov(lid) for t, lid in rep.items()})
+
+
+def summary_keys(log: AssociationLog, slam, true_markers: dict, name: str) -> dict:
+    """What ``run --json`` adds: ``association``, ``association_precision``, ``association_recall``,
+    ``spurious_landmarks``, ``missed_landmarks``, ``association_rejected``."""
+    s = log.summary(slam, true_markers)
+    return {"association": name, "association_precision": s["association_precision"],
+            "association_recall": s["association_recall"], "spurious_landmarks": s["spurious_landmarks"],
+            "missed_landmarks": s["missed_landmarks"], "association_rejected": s["n_rejected"]}

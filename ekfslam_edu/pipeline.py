@@ -1,6 +1,7 @@
 """The main job: a recorded run → ArUco → EKF-SLAM, time-synchronised, with a summary and a figure.
 
-``python -m ekfslam_edu run [PATH] [--observations] [--gate P] [--out DIR] [--json PATH] [--no-progress]``
+``python -m ekfslam_edu run [PATH] [--observations] [--gate P] [--association {known,nn,jcbb}] [--alpha A]
+[--out DIR] [--json PATH] [--no-progress]``
 
 Synchronisation: the encoder samples drive :meth:`EKFSLAM.predict` one by one; a camera frame taken at
 time ``t_f`` is used right after the last encoder sample with ``t ≤ t_f`` (every prediction up to the
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ekfslam_edu import association as assoc
 from ekfslam_edu import atomic, plotting
 from ekfslam_edu._cli import Parser, open_probability, run_command
 from ekfslam_edu.datasets import load_run
@@ -55,6 +57,8 @@ class SlamResult:
     slam: EKFSLAM | None = None
     wall_time: float = 0.0
     source: str = "frames"
+    association: object = None                               # the associator used (None: the ids as given)
+    association_log: object = None                           # its score against the observations' ids
 
     @property
     def nis(self) -> np.ndarray:
@@ -85,7 +89,7 @@ def _found_ahead(run, fe, ahead: int = 3):
 
 
 def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs=None,
-             front_end=None, record_covariances: bool = False) -> SlamResult:
+             front_end=None, record_covariances: bool = False, association=None) -> SlamResult:
     """EKF-SLAM over a whole run.
 
     Parameters
@@ -104,6 +108,10 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
         Keep a copy of the whole state covariance after every frame in ``frame_covs`` (for replaying the
         run, e.g. :func:`ekfslam_edu.widgets.slam_time_slider`). Off by default: it costs
         ``frames × n²`` memory that the summary does not need.
+    association : ekfslam_edu.association.Association, optional
+        Decide per frame which landmark each observation belongs to (``association.make_association``:
+        known, nearest neighbour, JCBB) and score it against the observations' ids. ``None``: every
+        observation updates the landmark of its id (the same numbers as ``KnownAssociation()``).
     """
     t_start = time.perf_counter()
     kwargs = dict(run.noise)
@@ -128,6 +136,9 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     res = SlamResult(t=np.asarray(run.encoder_t, dtype=float), poses=poses, pose_covs=covs, dead_reckoning=dr,
                      truth=np.asarray(run.truth_poses, dtype=float), frame_t=frame_t, slam=slam,
                      source="frames" if use_frames else "observations")
+    if association is not None:
+        association.reset()
+        res.association, res.association_log = association, assoc.AssociationLog()
     bar = None
     if progress:                    # imported only when drawn: tqdm.auto's import is a tenth of the short job
         from tqdm.auto import tqdm
@@ -141,9 +152,13 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
             t_next = enc_t[i + 1] if i + 1 < n else math.inf
             # frames taken before the next encoder sample: the prediction has reached their time
             while k < frame_t.size and frame_t[k] < t_next - 1e-9:
-                for obs in get_obs(k):
-                    u: UpdateResult = slam.update(obs.marker_id, obs.r, obs.phi)
-                    res.updates.append((float(frame_t[k]), u))
+                if association is None:
+                    for obs in get_obs(k):
+                        u: UpdateResult = slam.update(obs.marker_id, obs.r, obs.phi)
+                        res.updates.append((float(frame_t[k]), u))
+                else:
+                    res.updates.extend((float(frame_t[k]), u) for u in
+                                       assoc.step(slam, association, res.association_log, get_obs(k)))
                 res.frame_means.append(slam.mean)
                 res.frame_landmark_ids.append(slam.landmark_ids)
                 if record_covariances:
@@ -158,6 +173,8 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
             bar.close()
         if frames is not None:
             frames.close()           # stops the reading thread at once on an error or Ctrl-C
+    if association is not None:
+        association.finish(slam)     # landmarks still provisional never made it into the map
     res.wall_time = time.perf_counter() - t_start
     return res
 
@@ -172,15 +189,22 @@ def summarize(result: SlamResult, run) -> dict:
     """
     slam = result.slam
     lms = slam.landmarks
+    covs = {i: slam.landmark_cov(i) for i in lms}
+    log = result.association_log
+    if log is not None and result.association.name != "known":
+        # id-free association names landmarks by itself: compare each true marker's representative
+        lms, covs = assoc.map_by_true_id(log, slam, run.markers)
     re_obs = [u for _, u in result.updates if not u.new_landmark]
     s = {"source": result.source}
     s.update(summarize_estimate(
         poses=result.poses, pose_covs=result.pose_covs, dead_reckoning=result.dead_reckoning,
-        landmarks=lms, landmark_covs={i: slam.landmark_cov(i) for i in lms},
+        landmarks=lms, landmark_covs=covs,
         truth=result.truth, true_landmarks=run.markers,
         nis=[u.nis for u in re_obs if u.accepted and u.nis is not None],
         observations=len(result.updates), rejected=sum(1 for u in re_obs if not u.accepted),
         seconds=result.wall_time))
+    if log is not None:
+        s.update(assoc.summary_keys(log, slam, run.markers, result.association.name))
     return s
 
 
@@ -220,6 +244,12 @@ def format_summary(s: dict) -> str:
         f"NIS:               mean {_num(s['nis_mean'], '.2f')} (2 for a consistent filter), "
         f"{_num(s['nis_fraction_in_95'], '.1f', 100)}% inside the 95% chi2(2) bounds [{lo:.3f}, {hi:.2f}]",
         "aligned:           after the least-squares rigid 2-D alignment of the map onto the true markers",
+    ]
+    if "association" in s:
+        lines.append(f"association:       {s['association']}: precision {_num(s['association_precision'], '.2f', 100)}%, "
+                     f"recall {_num(s['association_recall'], '.2f', 100)}%, {s['spurious_landmarks']} spurious and "
+                     f"{s['missed_landmarks']} missed landmarks, {s['association_rejected']} observations rejected")
+    lines += [
         f"time:              {s['seconds']:.1f} s elapsed",
     ]
     return "\n".join(lines)
@@ -260,9 +290,21 @@ def _main(argv) -> int:
     p.add_argument("--gate", type=open_probability, default=None, metavar="P",
                    help="reject re-observations beyond the χ²(2) quantile P, 0 < P < 1 (e.g. 0.999); "
                         "default no gate")
+    p.add_argument("--association", choices=assoc.CHOICES, default="known",
+                   help="data association: known (the ids as given, default), nn (nearest neighbour, "
+                        "Table 10.2) or jcbb (joint compatibility); nn and jcbb ignore the ids and use --gate "
+                        "(default 0.99) as their χ²(2) gate")
+    p.add_argument("--alpha", type=float, default=None, metavar="A",
+                   help="nn/jcbb: new-landmark threshold α ≥ 0 on the Mahalanobis distance (default 27.6)")
     p.add_argument("--no-progress", action="store_true")
     mrclam_run.add_arguments(p)                 # --robot, --noise, --untuned for MR.CLAM folders
     a = p.parse_args(argv)
+    # the associator first: thresholds out of range fail before anything runs
+    try:
+        association = assoc.make_association(a.association, gate_probability=None if a.association == "known" else a.gate,
+                                             alpha=a.alpha)
+    except ValueError as exc:
+        raise ValueError(f"--association {a.association}: {exc}") from None
     if a.path is not None and Path(a.path).is_dir() and detect_layout(a.path) == "mrclam":  # neither: names both
         return mrclam_run.main(a.path, a.robot, a.json, a.out, a.noise, a.untuned, gate=a.gate,
                                progress=not a.no_progress)
@@ -278,8 +320,10 @@ def _main(argv) -> int:
     if a.observations and len(run.observations) == 0:
         raise ValueError(f"{run.path / 'observations.csv'}: holds no observations (run without --observations "
                          "to detect them in the frames)")
-    kw = {} if a.gate is None else {"gate_probability": a.gate}
-    result = run_slam(run, use_frames=not a.observations, progress=not a.no_progress, filter_kwargs=kw)
+    # known ids: --gate is the filter's own gate; nn/jcbb gate inside the associator
+    kw = {} if a.gate is None or a.association != "known" else {"gate_probability": a.gate}
+    result = run_slam(run, use_frames=not a.observations, progress=not a.no_progress, filter_kwargs=kw,
+                      association=association)
     summary = summarize(result, run)
     import matplotlib
     matplotlib.use("Agg")

@@ -355,3 +355,44 @@ def test_exercise_checks_accept_the_solutions_and_name_the_mistakes():
     fails(ex.check_joint_test, two_dof, "2k degrees of freedom")
     fails(ex.check_joint_test, block_diagonal, "full joint S")
     assert all(len(v) >= 3 for v in ex.HINTS.values())
+
+
+# ------------------------------------------------------------------ run --association
+def test_run_association_option_checks_before_running(tmp_path, capsys):
+    from ekfslam_edu.__main__ import main
+    assert main(["run", "--observations", "--association", "nearest", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --association") and "'known', 'nn', 'jcbb'" in err and "\n" not in err
+    assert main(["run", "--observations", "--association", "nn", "--alpha", "-1", "--out", str(tmp_path)]) == 2
+    assert "alpha must be >= 0" in capsys.readouterr().err
+    assert main(["run", "--observations", "--association", "jcbb", "--gate", "1.0", "--out", str(tmp_path)]) == 2
+    assert "--gate" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())                 # nothing written
+
+
+@pytest.mark.slow
+def test_run_association_json_summary(tmp_path):
+    import json
+
+    from ekfslam_edu.__main__ import main
+    out = {}
+    for name in ("known", "jcbb"):
+        js = tmp_path / f"{name}.json"
+        assert main(["run", "--observations", "--association", name, "--no-progress", "--out", str(tmp_path),
+                     "--json", str(js)]) == 0
+        out[name] = json.loads(js.read_text())
+    for s in out.values():
+        assert {"association_precision", "association_recall", "spurious_landmarks"} <= set(s)
+    assert out["known"]["association_precision"] == 1.0
+    assert out["jcbb"]["association_precision"] >= 0.99 and out["jcbb"]["spurious_landmarks"] == 0
+    assert out["jcbb"]["markers_mapped"] == out["known"]["markers_mapped"]
+
+
+def test_pipeline_with_known_association_is_the_plain_pipeline(room):
+    from ekfslam_edu import pipeline
+    plain = pipeline.run_slam(room, use_frames=False)
+    known = pipeline.run_slam(room, use_frames=False, association=A.KnownAssociation())
+    assert np.array_equal(plain.poses, known.poses) and np.array_equal(plain.slam.cov, known.slam.cov)
+    assert len(plain.updates) == len(known.updates)
+    for (t1, u1), (t2, u2) in zip(plain.updates, known.updates, strict=True):
+        assert t1 == t2 and u1.marker_id == u2.marker_id and u1.nis == u2.nis and np.array_equal(u1.z, u2.z)
