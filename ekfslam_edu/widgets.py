@@ -86,7 +86,7 @@ def motion_banana_data(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples=4
     if k < 0:
         raise ValueError(f"k must be >= 0, got {k}")
     rng = np.random.default_rng(seed)
-    normals = rng.standard_normal((n_samples, steps, 2))        # [right, left], like u = [Δs_r, Δs_l]
+    normals = rng.standard_normal((n_samples, steps, 2))        # per step: right wheel's, then left's
 
     path = np.zeros((steps + 1, 3))
     cov = np.zeros((3, 3))

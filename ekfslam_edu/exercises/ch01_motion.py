@@ -92,15 +92,16 @@ def check_wheel_displacements(func) -> None:
     rng = np.random.default_rng(7)
     for _ in range(5):
         e_l, e_r = (int(v) for v in rng.integers(-400, 400, 2))
-        k_l, k_r = (float(v) for v in rng.uniform(1e-4, 5e-4, 2))
-        inputs = f"Δe_l={e_l}, Δe_r={e_r}, k_l={k_l:.3e}, k_r={k_r:.3e}"
-        out = unpack(call(func, e_l, e_r, k_l, k_r, name="wheel_displacements"), 2, "ds_l, ds_r",
+        mpt_l, mpt_r = (float(v) for v in rng.uniform(1e-4, 5e-4, 2))
+        inputs = f"Δe_l={e_l}, Δe_r={e_r}, metres_per_tick_l={mpt_l:.3e}, metres_per_tick_r={mpt_r:.3e}"
+        out = unpack(call(func, e_l, e_r, mpt_l, mpt_r, name="wheel_displacements"), 2, "ds_l, ds_r",
                      "wheel_displacements")
-        exp = np.array(motion.wheel_displacements(e_l, e_r, k_l, k_r))
+        exp = np.array(motion.wheel_displacements(e_l, e_r, mpt_l, mpt_r))
         compare(np.array(out, dtype=float), exp, "(ds_l, ds_r)", inputs,
                 [(exp[::-1], "left and right are swapped"),
-                 (np.array([k_r * e_l, k_l * e_r]), "each wheel needs its own factor: Δs_l = k_l Δe_l, Δs_r = k_r Δe_r")])
-    passed("wheel_displacements: Δs_l/r = k_l/r · Δe_l/r on 5 seeded cases")
+                 (np.array([mpt_r * e_l, mpt_l * e_r]),
+                  "each wheel needs its own factor: Δs_l = metres_per_tick_l · Δe_l, Δs_r = metres_per_tick_r · Δe_r")])
+    passed("wheel_displacements: Δs_l/r = metres_per_tick_l/r · Δe_l/r on 5 seeded cases")
 
 
 # ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
