@@ -96,6 +96,11 @@ class MrclamResult:
     def t(self) -> np.ndarray:
         return self.stream.t
 
+    @property
+    def source(self) -> str:
+        """What drove the filter (the figure's title says it)."""
+        return "commanded odometry and barcode range-bearing"
+
 
 def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: bool = False) -> MrclamResult:
     """EKF-SLAM over one MR.CLAM robot.
@@ -208,48 +213,11 @@ def format_summary(s: dict) -> str:
 
 
 def plot_result(result: MrclamResult, ax=None):
-    """Vicon truth, dead reckoning, the SLAM trajectory and map (3σ ellipses), true landmarks."""
-    import matplotlib.pyplot as plt
+    """The room run's figure (:func:`ekfslam_edu.pipeline.plot_result`): Vicon truth, dead reckoning, the
+    SLAM trajectory and map with 3σ ellipses, the true landmarks — all as estimated (not aligned)."""
+    from ekfslam_edu.pipeline import plot_result as room_plot   # pipeline dispatches here: import late
 
-    from ekfslam_edu.plotting import covariance_ellipse
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(8, 7))
-    tr, dr, sl = result.truth, result.dead_reckoning, result.poses
-    ax.plot(tr[:, 0], tr[:, 1], color="0.2", lw=0.8, label="Vicon truth")
-    ax.plot(dr[:, 0], dr[:, 1], color="tab:red", lw=0.8, ls="--", label="dead reckoning (commands)")
-    ax.plot(sl[:, 0], sl[:, 1], color="tab:blue", lw=0.8, label="EKF-SLAM (as estimated)")
-    true = np.array(list(result.robot.landmarks.values()))
-    ax.scatter(true[:, 0], true[:, 1], marker="s", s=40, facecolors="none", edgecolors="0.2", label="true landmarks")
-    lms = result.slam.landmarks
-    if lms:
-        est = np.array(list(lms.values()))
-        ax.scatter(est[:, 0], est[:, 1], marker="+", s=50, color="tab:blue", label="mapped landmarks (3σ)")
-        for mid, m in lms.items():
-            covariance_ellipse(ax, m, result.slam.landmark_cov(mid), n_sigma=3, color="tab:blue", lw=0.8)
-    ax.plot(*tr[0, :2], "o", color="k", ms=5, label="start")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{result.robot.name}: EKF-SLAM on commanded odometry")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    return ax
-
-
-def figure_bytes(result: MrclamResult) -> bytes:
-    import io
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 7))
-    plot_result(result, ax=ax)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return room_plot(result, result.robot, ax=ax)
 
 
 def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=None, untuned=False, gate=None,
@@ -268,11 +236,18 @@ def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=Non
         noise["gate_probability"] = float(gate)
     result = run_mrclam(rb, noise=noise, progress=progress)
     summary = summarize(result)
-    png = figure_bytes(result)
-    payload = json.dumps(summary, indent=2) + "\n"
-    fig_path = atomic.write_bytes(out / f"run_{rb.folder.name}_robot{rb.robot}.png", png)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 7))
+    try:
+        plot_result(result, ax=ax)
+        fig_path = atomic.savefig(fig, out / f"run_{rb.folder.name}_robot{rb.robot}.png", dpi=120,
+                                  bbox_inches="tight")
+    finally:
+        plt.close(fig)
     if json_path is not None:
-        atomic.write_text(json_path, payload)
+        atomic.write_text(json_path, json.dumps(summary, indent=2) + "\n")
     print(format_summary(summary))
     print(f"figure:            {fig_path}")
     if json_path is not None:
