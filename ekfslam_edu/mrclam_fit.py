@@ -283,3 +283,14 @@ def residual_correlation(robot: mrclam.MrclamRobot, fit: dict, max_lag: float = 
         raise ValueError(f"{robot.name}: fewer than 10 pairs of successive measurements")
     return {"pairs": int(p.shape[0]), "rho_range": float(np.corrcoef(zr[p[:, 0]], zr[p[:, 1]])[0, 1]),
             "rho_bearing": float(np.corrcoef(zp[p[:, 0]], zp[p[:, 1]])[0, 1])}
+
+
+def range_scale(robot: mrclam.MrclamRobot) -> float:
+    """Least-squares factor ``s`` in ``r_true ≈ s · r_measured`` over the inlier measurements (|e| ≤ 4σ of the
+    fit on this robot). ``s ≠ 1`` is a range *scale* bias of this robot's camera: it scales the map it
+    builds, which no rigid alignment removes and no noise fitted on another robot can know."""
+    res = measurement_residuals(robot)
+    fit = fit_scale_model(res["r"], res["e_r"])
+    r, inl = res["r"][fit["inliers"]], fit["inliers"]
+    r_true = (res["r"] - res["e_r"])[inl]
+    return float(np.sum(r * r_true) / np.sum(r * r))

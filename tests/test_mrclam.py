@@ -332,3 +332,12 @@ def test_ch08_fit_k_check_names_typical_mistakes(wrong, hint):
     from ekfslam_edu.exercises import ch08_real_robot as ch08
     with pytest.raises(ExerciseFailed, match=hint):
         ch08.check_fit_k(wrong)
+
+
+def test_range_scale_recovers_a_known_scale_bias(ds):
+    rb = mrclam.load_robot(ds, 1)
+    res = mrclam_fit.measurement_residuals(rb)
+    r_true = res["r"] - res["e_r"]
+    rng = np.random.default_rng(4)
+    rb.meas_r = r_true / 1.02 + rng.normal(0, 0.002, r_true.size)   # ranges 2 % short
+    assert mrclam_fit.range_scale(rb) == pytest.approx(1.02, abs=0.003)
