@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.stats import chi2
 
 from ekfslam_edu import metrics
 from ekfslam_edu._validate import finite_scalar, nonnegative_scalar
@@ -90,7 +89,7 @@ def _positive_int(v, name: str) -> int:
 
 def chi2_threshold(probability: float, dof: int) -> float:
     """The χ²(``dof``) quantile at ``probability``: a correct innovation stays below it that often."""
-    return float(chi2.ppf(probability, dof))
+    return metrics.chi2_ppf(probability, dof)      # scipy's χ² quantile, without importing scipy.stats
 
 
 def mahalanobis2(z, z_hat, S) -> float:
@@ -693,14 +692,17 @@ class Replay:
     poses: np.ndarray
     log: AssociationLog
     nodes: list = field(default_factory=list)      # JCBB hypotheses examined per frame with observations
+    frame_cost: list = field(default_factory=list)  # (observations, JCBB hypotheses or 0, seconds) per frame with observations
 
 
 def replay(slam, association: Association, events) -> Replay:
     """Run ``slam`` with ``association`` over ``events`` (``(PREDICT, ds_l, ds_r)``,
     ``(FRAME, observations, true_ids)``, ``(POSE,)``), scoring every frame against the true ids."""
+    import time
+
     association.reset()
     log = AssociationLog()
-    poses, nodes = [], []
+    poses, nodes, cost = [], [], []
     for ev in events:
         kind = ev[0]
         if kind == PREDICT:
@@ -708,16 +710,21 @@ def replay(slam, association: Association, events) -> Replay:
         elif kind == FRAME:
             obs, true_ids = ev[1], ev[2]
             before = slam.landmark_ids
+            t0 = time.perf_counter()
             outcomes = association.process(slam, obs)
-            if obs and isinstance(association, JCBB):
-                nodes.append(association.last_nodes)
+            if obs:
+                seconds = time.perf_counter() - t0
+                n_nodes = association.last_nodes if isinstance(association, JCBB) else 0
+                cost.append((len(obs), n_nodes, seconds))
+                if isinstance(association, JCBB):
+                    nodes.append(n_nodes)
             log.record(slam, outcomes, true_ids, before)
         elif kind == POSE:
             poses.append(slam.pose)
         else:
             raise ValueError(f"events: unknown event kind {kind!r}")
     association.finish(slam)
-    return Replay(slam, np.array(poses).reshape(-1, 3), log, nodes)
+    return Replay(slam, np.array(poses).reshape(-1, 3), log, nodes, cost)
 
 
 def stream_events(stream, subjects=None):

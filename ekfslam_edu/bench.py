@@ -84,12 +84,79 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+def jcbb_cost(worst: int = 5) -> dict:
+    """JCBB's cost per frame, measured: the bundled room run and MR.CLAM robot 1 without ids.
+
+    Each run is replayed with :class:`~ekfslam_edu.association.JCBB` and with
+    :class:`~ekfslam_edu.association.NearestNeighbour` (same gate); for every frame with observations,
+    the time of ``process`` (associate, update, quality rule) and JCBB's hypotheses examined. Returns per
+    run the median and maximum frame time of both and JCBB's ``worst`` frames — most hypotheses —
+    (observations, hypotheses, milliseconds); and under ``"cluster"`` the exponential worst case:
+    ``m`` observations of a tight cluster of ``m`` landmarks, all mutually compatible (hypotheses, ms).
+    """
+    from ekfslam_edu import association, datasets, mrclam, mrclam_run
+
+    def room():
+        run = datasets.load_run()
+        make = lambda: EKFSLAM(pose=np.array(run.truth_poses[0], float), wheelbase=run.wheelbase, **run.noise)  # noqa: E731
+        return make, lambda: association.room_events(run)
+
+    def mrclam1():
+        robot = mrclam.load_robot(robot=1)
+        stream = robot.events()
+        noise = {k: v for k, v in mrclam_run.load_noise().items() if k in mrclam_run.NOISE_KEYS}
+        make = lambda: EKFSLAM(pose=robot.truth_at(stream.t[0]), wheelbase=robot.wheelbase, **noise)  # noqa: E731
+        return make, lambda: association.stream_events(stream)
+
+    out = {}
+    for name, setup in (("room", room), ("MR.CLAM robot 1", mrclam1)):
+        make, events = setup()
+        costs = {}
+        for rule in (association.JCBB(), association.NearestNeighbour()):
+            costs[rule.name] = np.array(association.replay(make(), rule, events()).frame_cost, dtype=float)
+        jc, nn = costs["jcbb"], costs["nn"]
+        order = np.lexsort((-jc[:, 2], -jc[:, 1]))[:worst]       # most hypotheses first, then slowest
+        out[name] = {"frames": len(jc), "jcbb_median_ms": 1e3 * float(np.median(jc[:, 2])),
+                     "jcbb_max_ms": 1e3 * float(jc[:, 2].max()), "nn_median_ms": 1e3 * float(np.median(nn[:, 2])),
+                     "nn_max_ms": 1e3 * float(nn[:, 2].max()), "max_hypotheses": int(jc[:, 1].max()),
+                     "worst": [(int(jc[i, 0]), int(jc[i, 1]), 1e3 * float(jc[i, 2])) for i in order]}
+    out["cluster"] = {}
+    for m in (2, 4, 6, 8):
+        f = EKFSLAM(pose_cov=np.diag([1e-4, 1e-4, 4e-3]), **PARAMS)
+        for j in range(m):                        # m landmarks 5 cm apart across the view, 2 m ahead
+            f.update(j, 2.0, 0.025 * (j - (m - 1) / 2))
+        obs = [(0, 2.0, 0.025 * (j - (m - 1) / 2) + 0.01) for j in range(m)]
+        z, Q = association._observation_arrays(f, obs)
+        pred = association.MapPrediction.of(f)
+        t0 = time.perf_counter()
+        _, _, _, nodes = association.jcbb(pred, z, Q, association.chi2_threshold(0.99, 2), 0.99)
+        out["cluster"][m] = (nodes, 1e3 * (time.perf_counter() - t0))
+    return out
+
+
+def format_jcbb_cost(out: dict) -> str:
+    lines = ["JCBB vs nearest neighbour, time per frame with observations (process: associate + update + quality rule)"]
+    for name, r in ((k, v) for k, v in out.items() if k != "cluster"):
+        lines.append(f"{name}: {r['frames']} frames; JCBB median {r['jcbb_median_ms']:.2f} ms, max {r['jcbb_max_ms']:.2f} ms, "
+                     f"at most {r['max_hypotheses']} hypotheses; NN median {r['nn_median_ms']:.2f} ms, "
+                     f"max {r['nn_max_ms']:.2f} ms")
+        lines += [f"   worst: {n} observations, {h} hypotheses, {ms:.2f} ms" for n, h, ms in r["worst"]]
+    lines.append("worst case, m observations of a cluster of m mutually compatible landmarks (JCBB alone):")
+    lines += [f"   m = {m}: {h} hypotheses, {ms:.1f} ms" for m, (h, ms) in out["cluster"].items()]
+    return "\n".join(lines)
+
+
 def cli(argv=None) -> int:
     parser = Parser(prog="python -m ekfslam_edu bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=positive_int, nargs="+", default=list(DEFAULT_SIZES), help="landmark counts N")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--min-seconds", type=nonnegative_float, default=0.3, help="time budget per measurement")
+    parser.add_argument("--jcbb", action="store_true",
+                        help="instead: JCBB's cost per frame (and its worst frames) on the room run and MR.CLAM robot 1")
     args = parser.parse_args(argv)
+    if args.jcbb:
+        print(format_jcbb_cost(jcbb_cost()))
+        return 0
     if any(s < 1 for s in args.sizes):
         parser.error("--sizes must be positive landmark counts")
     rows = benchmark(args.sizes, seed=args.seed, min_seconds=args.min_seconds)
