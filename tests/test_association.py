@@ -396,3 +396,18 @@ def test_pipeline_with_known_association_is_the_plain_pipeline(room):
     assert len(plain.updates) == len(known.updates)
     for (t1, u1), (t2, u2) in zip(plain.updates, known.updates, strict=True):
         assert t1 == t2 and u1.marker_id == u2.marker_id and u1.nis == u2.nis and np.array_equal(u1.z, u2.z)
+
+
+@pytest.mark.slow
+def test_misread_ids_gate_and_quality_rule(room):
+    clean = A.misread_run(room, 0.0, seed=0)
+    free = A.misread_run(room, 0.01, seed=0)                       # no gate: every misread is used
+    assert free["misread"] >= 10 and free["caught"] == 0
+    assert free["landmark_rmse"] > 10 * clean["landmark_rmse"]
+    for seed in range(3):
+        c = A.misread_run(room, 0.01, seed=seed, gate_probability=0.999, quality=A.LandmarkQuality())
+        # markers are far apart: a misread to a mapped id is always far outside the gate
+        assert c["uncaught_updates"] == 0
+        assert c["caught"] + c["uncaught_new"] == c["misread"]
+        assert c["markers_mapped"] == len(room.markers)
+        assert c["landmark_rmse"] <= 1.2 * clean["landmark_rmse"]
