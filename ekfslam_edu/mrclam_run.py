@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ekfslam_edu import association as assoc
 from ekfslam_edu import atomic, metrics, mrclam
 from ekfslam_edu._cli import Parser, positive_int, run_command
 from ekfslam_edu.motion import dead_reckoning
@@ -91,6 +92,8 @@ class MrclamResult:
     slam: EKFSLAM | None = None
     noise: dict = field(default_factory=dict)
     seconds: float = 0.0
+    association: object = None        # the associator used (None: the barcodes' ids as given)
+    association_log: object = None    # its score against the barcodes' ids
 
     @property
     def t(self) -> np.ndarray:
@@ -102,7 +105,8 @@ class MrclamResult:
         return "commanded odometry and barcode range-bearing"
 
 
-def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: bool = False) -> MrclamResult:
+def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: bool = False,
+               association=None) -> MrclamResult:
     """EKF-SLAM over one MR.CLAM robot.
 
     Parameters
@@ -115,6 +119,9 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
         Default ``robot.events()`` (the whole span); pass ``robot.events(...).subsample(n)`` for a quick run.
     progress : bool
         Show a tqdm progress bar.
+    association : ekfslam_edu.association.Association, optional
+        Per-frame data association (the measurements at one time form a frame), scored against the
+        barcodes' ids; nn and jcbb gate inside the associator, so the filter then has no gate of its own.
     """
     from tqdm.auto import tqdm
 
@@ -125,8 +132,14 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
     stream = robot.events() if stream is None else stream
     t_start = time.perf_counter()
     start = robot.truth_at(stream.t[0])
-    slam = EKFSLAM(pose=start, wheelbase=robot.wheelbase, gate_probability=noise.get("gate_probability"),
+    own_gate = association is None or association.name == "known"
+    slam = EKFSLAM(pose=start, wheelbase=robot.wheelbase,
+                   gate_probability=noise.get("gate_probability") if own_gate else None,
                    **{k: noise[k] for k in NOISE_KEYS})
+    log = None
+    if association is not None:
+        association.reset()
+        log = assoc.AssociationLog()
     n = stream.t.size
     poses = np.empty((n, 3))
     covs = np.empty((n, 3, 3))
@@ -140,21 +153,30 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
     for i in range(n):
         if i > 0:
             slam.predict(ds_l[i - 1], ds_r[i - 1])
-        while j < n_obs and obs_step[j] == i:
-            updates.append(slam.update(subj[j], rr[j], ph[j]))
-            j += 1
+        if association is None:
+            while j < n_obs and obs_step[j] == i:
+                updates.append(slam.update(subj[j], rr[j], ph[j]))
+                j += 1
+        elif j < n_obs and obs_step[j] == i:          # this time's measurements: one frame
+            k = j
+            while j < n_obs and obs_step[j] == i:
+                j += 1
+            frame = list(zip(subj[k:j], rr[k:j], ph[k:j], strict=True))
+            updates.extend(assoc.step(slam, association, log, frame))
         poses[i] = slam._mu[:3]                           # read without the copies of the public views
         covs[i] = slam._cov[:3, :3]
         if i % 2000 == 0:
             bar.update(min(2000, n - bar.n))
     bar.update(n - bar.n)
     bar.close()
+    if association is not None:
+        association.finish(slam)                      # landmarks still provisional never made it into the map
     seconds = time.perf_counter() - t_start
     dr = dead_reckoning(start, stream.ds_l, stream.ds_r, robot.wheelbase)
     truth = robot.truth_at(stream.t)
     return MrclamResult(robot=robot, stream=stream, poses=poses, pose_covs=covs, dead_reckoning=dr, truth=truth,
                         truth_ok=robot.truth_valid(stream.t), updates=updates, slam=slam, noise=noise,
-                        seconds=seconds)
+                        seconds=seconds, association=association, association_log=log)
 
 
 def _aligned_position_rmse(est, truth) -> float:
@@ -168,6 +190,11 @@ def summarize(result: MrclamResult) -> dict:
     summary, keys documented there and in this module's docstring) plus what real data needs."""
     robot, slam = result.robot, result.slam
     lms = slam.landmarks
+    covs = {i: slam.landmark_cov(i) for i in lms}
+    log = result.association_log
+    if log is not None and result.association.name != "known":
+        # id-free association names landmarks by itself: compare each true landmark's representative
+        lms, covs = assoc.map_by_true_id(log, slam, robot.landmarks)
     ok = result.truth_ok
     re_obs = [u for u in result.updates if not u.new_landmark]
     rejected = sum(1 for u in re_obs if not u.accepted)
@@ -176,7 +203,7 @@ def summarize(result: MrclamResult) -> dict:
          "dataset": robot.folder.name, "robot": robot.robot}
     s.update(summarize_estimate(
         poses=result.poses[ok], pose_covs=result.pose_covs[ok], dead_reckoning=result.dead_reckoning[ok],
-        landmarks=lms, landmark_covs={i: slam.landmark_cov(i) for i in lms},
+        landmarks=lms, landmark_covs=covs,
         truth=result.truth[ok], true_landmarks=robot.landmarks,
         nis=[u.nis for u in re_obs if u.accepted and u.nis is not None],
         observations=len(result.updates), rejected=rejected, seconds=result.seconds))
@@ -188,6 +215,8 @@ def summarize(result: MrclamResult) -> dict:
         "odometry_gaps": robot.odometry_gaps,
         "noise": dict(result.noise),
     })
+    if log is not None:
+        s.update(assoc.summary_keys(log, slam, robot.landmarks, result.association.name))
     return s
 
 
@@ -221,7 +250,7 @@ def plot_result(result: MrclamResult, ax=None):
 
 
 def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=None, untuned=False, gate=None,
-         progress=True) -> int:
+         progress=True, association=None) -> int:
     """The ``run`` command on an MR.CLAM folder. Arguments are checked before any work; the figure and the
     JSON are written atomically and only after the run succeeded (errors propagate to the caller)."""
     out = atomic.writable_dir(out, "--out")
@@ -234,7 +263,7 @@ def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=Non
     noise = dict(UNTUNED_NOISE) if untuned else load_noise(noise_path)
     if gate is not None:                        # --gate P overrides the noise file's gate
         noise["gate_probability"] = float(gate)
-    result = run_mrclam(rb, noise=noise, progress=progress)
+    result = run_mrclam(rb, noise=noise, progress=progress, association=association)
     summary = summarize(result)
     import matplotlib
     matplotlib.use("Agg")

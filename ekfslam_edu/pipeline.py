@@ -306,11 +306,8 @@ def _main(argv) -> int:
     except ValueError as exc:
         raise ValueError(f"--association {a.association}: {exc}") from None
     if a.path is not None and Path(a.path).is_dir() and detect_layout(a.path) == "mrclam":  # neither: names both
-        if a.association != "known" or a.alpha is not None:
-            raise ValueError(f"--association {a.association}: MR.CLAM folders run with known ids only so far "
-                             "(ekfslam_edu.association.evaluate scores nn/jcbb on them)")
         return mrclam_run.main(a.path, a.robot, a.json, a.out, a.noise, a.untuned, gate=a.gate,
-                               progress=not a.no_progress)
+                               progress=not a.no_progress, association=association)
     # every argument is checked before the run: where the figure and the JSON will go
     out = atomic.writable_dir(a.out, "--out")
     json_path = None

@@ -411,3 +411,23 @@ def test_misread_ids_gate_and_quality_rule(room):
         assert c["caught"] + c["uncaught_new"] == c["misread"]
         assert c["markers_mapped"] == len(room.markers)
         assert c["landmark_rmse"] <= 1.2 * clean["landmark_rmse"]
+
+
+@pytest.mark.slow
+def test_mrclam_run_with_association(tmp_path):
+    import json
+
+    from ekfslam_edu import mrclam, mrclam_run
+    from ekfslam_edu.__main__ import main
+    robot = mrclam.load_robot(robot=1)
+    stream = robot.events().subsample(4)
+    plain = mrclam_run.run_mrclam(robot, stream=stream)
+    known = mrclam_run.run_mrclam(robot, stream=stream, association=A.KnownAssociation())
+    assert np.array_equal(plain.poses, known.poses) and np.array_equal(plain.slam.cov, known.slam.cov)
+    js = tmp_path / "s.json"
+    assert main(["run", str(mrclam.DEFAULT_DATASET), "--robot", "1", "--association", "nn", "--no-progress",
+                 "--out", str(tmp_path), "--json", str(js)]) == 0
+    s = json.loads(js.read_text())
+    assert s["association"] == "nn"
+    assert 0.0 < s["association_recall"] <= s["association_precision"] <= 1.0
+    assert s["spurious_landmarks"] >= 0 and s["markers_mapped"] + s["missed_landmarks"] == 15
