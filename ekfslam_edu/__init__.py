@@ -4,11 +4,13 @@ The modules follow the course:
 
 - :mod:`ekfslam_edu.geometry`    angle wrapping, SE(2)/SE(3) helpers
 - :mod:`ekfslam_edu.motion`      odometry step (eq. 1-4) with its Jacobians
-- :mod:`ekfslam_edu.measurement` range-bearing model (eq. 9-13, 16-20) with its Jacobians
+- :mod:`ekfslam_edu.measurement` range-bearing model (eq. 10-13, 16-20) with its Jacobians
 - :mod:`ekfslam_edu.jacobians`   one finite-difference checker for every model
 - :mod:`ekfslam_edu.slam`        :class:`EKFSLAM`, the efficient filter
+- :mod:`ekfslam_edu.numerics`    its kernels: 2x2 Cholesky and solves, symmetric rank-2 downdate, Joseph form
+- :mod:`ekfslam_edu.results`     :class:`UpdateResult`, what one update did (both filters return it)
 - :mod:`ekfslam_edu.textbook`    the literal full-matrix filter (teaching and test oracle)
-- :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS and chi-square bounds
+- :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS, chi-square bounds (SciPy) and the consistency horizon
 - :mod:`ekfslam_edu.camera`      camera model (K, distortion, mount T_rc), projection, the Observation type
 - :mod:`ekfslam_edu.aruco`       ArUco detection, edge-line corner refinement, PnP → (r, φ)
 - :mod:`ekfslam_edu.noise_fit`   fitting eq. 10's noise (with floors) to observation errors
