@@ -1,10 +1,13 @@
 """EKFSLAM: the efficient block filter against the literal textbook equations, and its guarantees."""
 
+import ast
+import inspect
+
 import numpy as np
 import pytest
 import scipy.stats
 
-from ekfslam_edu import EKFSLAM, measurement, metrics, motion
+from ekfslam_edu import EKFSLAM, measurement, metrics, motion, textbook
 from ekfslam_edu.slam import chi2_gate_2dof
 from ekfslam_edu.textbook import TextbookEKFSLAM
 
@@ -360,3 +363,24 @@ def test_bearing_and_the_same_bearing_plus_a_turn_give_the_same_state(cls):
         np.testing.assert_allclose(cov, runs[0][1], rtol=1e-9, atol=1e-18)
         np.testing.assert_allclose(S, runs[0][2], rtol=1e-9)
     assert runs[0][2][1, 1] > 0.05 ** 2 * 0.3 ** 2 * 0.9        # σ_φ from |φ| ≈ 0.3, not from |φ + 2π|
+
+
+def test_textbook_filter_has_the_same_public_face_and_imports_nothing_from_slam():
+    fast, book = EKFSLAM(pose_cov=np.eye(3) * 1e-3, **PARAMS), TextbookEKFSLAM(pose_cov=np.eye(3) * 1e-3, **PARAMS)
+    drive([fast, book], seed=4, steps=30, n_landmarks=6)
+    assert book.n_landmarks == fast.n_landmarks == 6 and book.landmark_ids == fast.landmark_ids
+    assert book.state_dim == fast.state_dim
+    for mid in fast.landmark_ids:
+        assert book.index(mid) == fast.index(mid)
+        np.testing.assert_allclose(book.landmark_cov(mid), fast.landmark_cov(mid), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(book.landmarks[mid], fast.landmarks[mid], rtol=0, atol=1e-12)
+    res_f, res_b = fast.update(fast.landmark_ids[0], 1.0, 0.2), book.update(book.landmark_ids[0], 1.0, 0.2)
+    assert type(res_f) is type(res_b)                               # both return UpdateResult
+    assert res_b.accepted and not res_b.new_landmark and res_b.nis == pytest.approx(res_f.nis, rel=1e-9)
+    with pytest.raises(KeyError, match="marker 4242"):
+        book.index(4242)
+    for view in (book.mean, book.cov, book.pose, book.pose_cov, book.landmark_cov(book.landmark_ids[0])):
+        view[...] = 99.0                                            # views are copies
+    assert not np.any(book.mean == 99.0) and not np.any(book.cov == 99.0)
+    imported = {n.module for n in ast.walk(ast.parse(inspect.getsource(textbook))) if isinstance(n, ast.ImportFrom)}
+    assert "ekfslam_edu.slam" not in imported and "ekfslam_edu.numerics" not in imported
