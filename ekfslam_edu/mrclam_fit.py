@@ -19,7 +19,11 @@ an approximation the window choice makes explicit.
 and bearing separately, ``σ = max(k x, σ_min)`` (eq. 10 with its floor, ``x = r`` or ``|φ|``) is fitted
 by maximum likelihood, and so is the constant model ``σ = σ_min``; outliers (``|e| > 4σ``, iterated)
 are left out of both fits and counted. The model with the lower BIC on the same residuals is kept.
-A χ² gate at 0.999 is recommended when the outlier fraction is far above the Gaussian ``6e-5``.
+A χ²(2) gate at 0.999 is always part of the recommendation: on a correct model it costs 0.1 % of the
+re-observations, while a misread barcode that names another *known* landmark cannot be caught by
+``Barcodes.dat`` (misreads do occur: unknown barcodes are counted when loading) and drags the whole map.
+The fit robot's own outlier fraction is reported, not used to switch the gate: a robot whose residuals
+happen to show none (robot 4 of Dataset 6) would otherwise recommend no gate for robots that need it.
 """
 
 from __future__ import annotations
@@ -174,19 +178,17 @@ def fit_noise(robot: mrclam.MrclamRobot, window=None) -> dict:
     res = measurement_residuals(robot)
     rng = choose_model(res["r"], res["e_r"])
     brg = choose_model(res["phi"], res["e_phi"])
-    outliers = max(rng["outlier_fraction"], brg["outlier_fraction"])
-    gate = GATE_PROBABILITY if outliers > 10 * 6.3e-5 else None
     return {
         "recommended": {"k": odo["k"], "k_r": rng["k"], "k_phi": brg["k"], "sigma_r_min": rng["sigma_min"],
-                        "sigma_phi_min": brg["sigma_min"], "gate_probability": gate},
+                        "sigma_phi_min": brg["sigma_min"], "gate_probability": GATE_PROBABILITY},
         "fitted_on": {"dataset": robot.folder.name, "robot": robot.robot, "measurements": int(res["r"].size)},
         "odometry": odo,
         "range": rng,
         "bearing": brg,
         "method": ("k: ML of Vicon wheel-displacement increments over windows of the median measurement "
                    "interval under Σ_u = diag((kΔs_r)², (kΔs_l)²); range/bearing: ML of σ = max(k x, σ_min) "
-                   "vs constant σ (BIC), outliers |e| > 4σ trimmed; χ² gate 0.999 when outliers exceed "
-                   "10x the Gaussian rate"),
+                   "vs constant σ (BIC), outliers |e| > 4σ trimmed and counted; χ²(2) gate 0.999 always (it costs "
+                   "0.1% of consistent re-observations; misreads of known barcodes cannot be caught otherwise)"),
         "command": f"python -m ekfslam_edu fit-noise DIR --robot {robot.robot}",
     }
 

@@ -25,7 +25,8 @@ Summary keys (also what ``--json`` writes): those of :func:`ekfslam_edu.summary.
 ``pose_rmse_aligned_m``, ``dead_reckoning_rmse_m``, ``observations``, ``rejected``, ``nis_mean``,
 ``pose_nees_mean``, ``seconds``, …) plus what real data needs: ``rejected_fraction`` (of the
 re-observations), ``dead_reckoning_rmse_aligned_m``, ``duration_s``, ``dropped`` (measurements of robots,
-unknown barcodes, outside the span), ``odometry_gaps``, ``noise`` (the parameters used), ``robot``, ``dataset``.
+unknown barcodes, outside the span), ``odometry_gaps``, ``start_time_s`` (after the first Vicon sample),
+``noise`` (the parameters used), ``robot``, ``dataset``.
 """
 
 from __future__ import annotations
@@ -211,6 +212,7 @@ def summarize(result: MrclamResult) -> dict:
         "rejected_fraction": rejected / len(re_obs) if re_obs else 0.0,
         "dead_reckoning_rmse_aligned_m": _aligned_position_rmse(result.dead_reckoning[ok], result.truth[ok]),
         "duration_s": float(result.t[-1] - result.t[0]),
+        "start_time_s": float(result.t[0]),          # seconds after the first Vicon sample
         "dropped": dict(robot.dropped),
         "odometry_gaps": robot.odometry_gaps,
         "noise": dict(result.noise),
@@ -228,6 +230,8 @@ def format_summary(s: dict) -> str:
     gate = "no gate" if nz.get("gate_probability") is None else f"χ²(2) gate {nz['gate_probability']}"
     dra = s["dead_reckoning_rmse_aligned_m"]
     extra = [
+        f"start:             the Vicon pose at {s['start_time_s']:.2f} s (first time with both odometry and "
+        "Vicon), zero covariance",
         f"noise:             k {nz['k']:.3g}, k_r {nz['k_r']:.3g}, k_φ {nz['k_phi']:.3g}, "
         f"σ_r,min {nz['sigma_r_min']:.3g} m, σ_φ,min {nz['sigma_phi_min']:.3g} rad, {gate}",
         f"gated:             {100 * s['rejected_fraction']:.1f}% of the re-observations rejected",
