@@ -10,6 +10,7 @@ The modules follow the course:
 - :mod:`ekfslam_edu.numerics`    its kernels: 2x2 Cholesky and solves, symmetric rank-2 downdate, Joseph form
 - :mod:`ekfslam_edu.results`     :class:`UpdateResult`, what one update did (both filters return it)
 - :mod:`ekfslam_edu.textbook`    the literal full-matrix filter (teaching and test oracle)
+- :mod:`ekfslam_edu.association` data association without (or with wrong) ids: known, nearest neighbour, JCBB, provisional landmarks, scoring against true ids
 - :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS, chi-square bounds (SciPy) and the consistency horizon
 - :mod:`ekfslam_edu.camera`      camera model (K, distortion, mount T_rc), projection, the Observation type
 - :mod:`ekfslam_edu.aruco`       ArUco detection, edge-line corner refinement, PnP → (r, φ)
