@@ -46,6 +46,7 @@ import numpy as np
 from ekfslam_edu import metrics
 from ekfslam_edu._validate import finite_scalar, nonnegative_scalar
 from ekfslam_edu.geometry import wrap_angle
+from ekfslam_edu.slam import EKFSLAM
 
 #: Decision: the observation starts a new landmark.
 NEW = "new"
@@ -771,19 +772,17 @@ def misread_run(run, fraction: float, seed: int = 0, gate_probability=None, qual
     by_frame: dict[int, list[int]] = {}
     for k, f in enumerate(frames):
         by_frame.setdefault(int(f), []).append(k)
-    slam_kwargs = dict(run.noise)
-    from ekfslam_edu.slam import EKFSLAM      # the filter layer: association sits beside it
-    slam = EKFSLAM(pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **slam_kwargs)
+    slam = EKFSLAM(pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **dict(run.noise))
     assoc = KnownAssociation(gate_probability, quality=quality)
     counts = dict(misread=int(flipped.sum()), caught=0, uncaught_updates=0, uncaught_new=0, false_rejects=0)
     events = room_events(run, lambda k: [wrong[i] for i in by_frame.get(k, [])],
                          lambda k: [true_ids[i] for i in by_frame.get(k, [])])
-    frame_ids = iter(sorted(set(range(run.n_frames))))
+    k = -1                                    # room_events yields the frames in order 0, 1, …
     for ev in events:
         if ev[0] == PREDICT:
             slam.predict(ev[1], ev[2])
         elif ev[0] == FRAME:
-            k = next(frame_ids)
+            k += 1
             idx = by_frame.get(k, [])
             for o, i in zip(assoc.process(slam, ev[1]), idx, strict=True):
                 rejected = o.landmark_id is None
@@ -899,6 +898,7 @@ def summary_keys(log: AssociationLog, slam, true_markers: dict, name: str) -> di
     """What ``run --json`` adds: ``association``, ``association_precision``, ``association_recall``,
     ``spurious_landmarks``, ``missed_landmarks``, ``association_rejected``."""
     s = log.summary(slam, true_markers)
-    return {"association": name, "association_precision": s["association_precision"],
-            "association_recall": s["association_recall"], "spurious_landmarks": s["spurious_landmarks"],
+    undefined = lambda x: None if isinstance(x, float) and math.isnan(x) else x  # noqa: E731  (JSON has no NaN)
+    return {"association": name, "association_precision": undefined(s["association_precision"]),
+            "association_recall": undefined(s["association_recall"]), "spurious_landmarks": s["spurious_landmarks"],
             "missed_landmarks": s["missed_landmarks"], "association_rejected": s["n_rejected"]}
