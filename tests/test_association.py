@@ -431,3 +431,28 @@ def test_mrclam_run_with_association(tmp_path):
     assert s["association"] == "nn"
     assert 0.0 < s["association_recall"] <= s["association_precision"] <= 1.0
     assert s["spurious_landmarks"] >= 0 and s["markers_mapped"] + s["missed_landmarks"] == 15
+
+
+def test_sensor_ambiguity_separates_far_and_close_markers():
+    noise = lambda r, phi: np.diag([0.05 ** 2, 0.01 ** 2])  # noqa: E731
+    pose = np.zeros((2, 3))
+    far = {1: (2.0, 0.0), 2: (2.0, 1.0)}
+    close = {1: (2.0, 0.0), 2: (2.05, 0.0)}                # 5 cm apart along the range: one σ
+    obs = [(1, 2.0, 0.0), (2, 2.0, 0.4636476)]             # exact observations of the two far markers
+    a = A.sensor_ambiguity(pose, obs, far, noise)
+    assert a["nearest_correct"] == 1.0 and a["ambiguous"] == 0.0
+    b = A.sensor_ambiguity(pose, [(1, 2.03, 0.0), (2, 2.03, 0.0)], close, noise)
+    assert b["ambiguous"] == 1.0 and b["nearest_correct"] == 0.5    # the same reading can only be right once
+    with pytest.raises(ValueError, match="true_poses"):
+        A.sensor_ambiguity(np.zeros((3, 3)), obs, far, noise)
+
+
+def test_evaluate_scores_a_replay_against_a_reference(room):
+    ref = A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses)
+    again = A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses,
+                       reference=ref)
+    assert again["landmark_rmse_ratio"] == 1.0 and again["landmark_rmse_aligned_ratio"] == 1.0
+    assert again["landmark_rmse_aligned"] <= again["landmark_rmse"] + 1e-12
+    assert 0 < again["pose_rmse"] < 0.1
+    with pytest.raises(ValueError, match="truth_poses"):
+        A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses[:-1])
