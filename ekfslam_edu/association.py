@@ -345,8 +345,11 @@ class KnownAssociation(Association):
     ----------
     gate_probability : float, optional
         If given, a re-observation whose Mahalanobis distance to its id's landmark exceeds the χ²(2)
-        quantile at this probability is rejected — the gate that catches misread ids. ``None``
-        (default) uses every observation, exactly as ``EKFSLAM.update`` in a loop.
+        quantile at this probability is rejected — the gate that catches misread ids. The whole frame
+        is judged against the state before the frame (the filter's own ``gate_probability`` instead
+        judges each observation after the frame's earlier updates, so the two can differ by a few
+        borderline observations). ``None`` (default) uses every observation, exactly as
+        ``EKFSLAM.update`` in a loop.
     quality : LandmarkQuality, optional
         Off by default (known ids need no existence test, and the results stay bit for bit).
     """
