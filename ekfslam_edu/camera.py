@@ -35,6 +35,15 @@ class Observation(NamedTuple):
     phi: float
 
 
+def _numbers_only(v) -> bool:
+    """True for a number or (nested) lists/tuples/arrays of numbers; False for strings, booleans, None."""
+    if isinstance(v, np.ndarray):
+        return v.dtype.kind in "iuf"
+    if isinstance(v, (list, tuple)):
+        return all(_numbers_only(x) for x in v)
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
 def _check_K(K: np.ndarray, width: int, height: int) -> None:
     """``K`` must be a proper pinhole matrix: finite, ``fx, fy > 0``, no skew, principal point in the image."""
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
@@ -111,6 +120,9 @@ class Camera:
         missing = [k for k in ("K", "dist", "width", "height", "T_rc") if k not in d]
         if missing:
             raise ValueError(f"camera description lacks {missing}")
+        for key in ("K", "dist", "T_rc"):      # JSON numbers only: numpy would quietly read "560" or true
+            if not _numbers_only(d[key]):
+                raise ValueError(f"{key!r} must hold numbers only (no strings, booleans or null), got {d[key]!r}")
         return cls(K=d["K"], dist=d["dist"], width=d["width"], height=d["height"], T_rc=d["T_rc"])
 
     def project(self, points_robot) -> np.ndarray:

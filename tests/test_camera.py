@@ -33,6 +33,8 @@ def test_camera_round_trip_and_projection():
     (lambda d: d.update(K=[[560, 0, 320], [0, float("nan"), 240], [0, 0, 1]]), "'K'"),
     (lambda d: d.update(T_rc=(np.diag([1.0, 1.0, -1.0, 1.0]) @ np.array(d["T_rc"])).tolist()), "reflection"),
     (lambda d: d.update(width=0), "'width'"),
+    (lambda d: d.update(K=[["560", 0, 320], [0, 560, 240], [0, 0, 1]]), "'K' must hold numbers"),
+    (lambda d: d.update(dist=[True, 0, 0, 0, 0]), "'dist' must hold numbers"),
 ])
 def test_camera_rejects_improper_intrinsics_and_mounts(change, match):
     d = simulate.make_camera(simulate.SimConfig()).to_dict()
