@@ -29,7 +29,9 @@ def test_targets_from_observations(run, result):
     assert s["landmark_rmse_aligned_m"] <= s["landmark_rmse_m"]
     assert s["pose_rmse_aligned_m"] <= 1.5 * s["pose_rmse_m"]
     assert s["heading_rmse_rad"] < s["dead_reckoning_heading_rmse_rad"]
-    assert 0.3 < s["nis_mean"] < 6.0                       # not wildly inconsistent either way
+    # the covering noise fit turns the front end's bias into noise: innovations smaller than predicted
+    # (data/README.md: NIS mean 0.24), yet not collapsed to nothing
+    assert 0.1 < s["nis_mean"] < 2.0
     assert s["nis_fraction_in_95"] > 0.8
     # the map is close to consistent: most true markers inside their 3σ ellipse
     assert s["landmark_fraction_in_3sigma"] >= 0.8
