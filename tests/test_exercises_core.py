@@ -369,3 +369,39 @@ def test_ch05_G_z_without_r_and_asymmetric_cross_covariance():
         out[:n, n:] = out[:n, n:] * 1.5
         return new_mean, out
     fails(ch05_initialization.check_augment, half_transposed, "not symmetric", "differs from its mirror")
+
+
+def _large_prior_init(mean, cov, r, phi, Q, prior_var, update=True, joseph=False):
+    """Table 10.1's route written out independently: a large prior, then one EKF update with the same z."""
+    m, _, _ = measurement.inverse_observe(mean[:3], r, phi)
+    n = mean.size
+    mu = np.concatenate([mean, m])
+    P = np.zeros((n + 2, n + 2))
+    P[:n, :n], P[n:, n:] = cov, prior_var * np.eye(2)
+    if not update:
+        return mu, P
+    z_hat, H_nu = measurement.observe(mu[:3], mu[n:])
+    H = H_nu @ textbook.projection_F_i(n + 2, n)
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + Q)
+    A = np.eye(n + 2) - K @ H
+    return mu, (A @ P @ A.T + K @ Q @ K.T) if joseph else A @ P
+
+
+def test_ch05_large_prior_init_passes_and_catches_the_prior_alone(capsys):
+    assert ch05_initialization.check_large_prior_init(_large_prior_init)
+    assert "✓" in capsys.readouterr().out
+    fails(ch05_initialization.check_large_prior_init,
+          lambda *a: _large_prior_init(*a, update=False), "prior before the update")
+    fails(ch05_initialization.check_large_prior_init,
+          lambda mean, cov, r, phi, Q, prior_var: augment_correct(mean, cov, r, phi, Q), "direct augmentation")
+
+
+def test_ch05_large_prior_route_tends_to_direct_augmentation():
+    rng = np.random.default_rng(3)
+    cov = ch02_prediction.random_state_cov(2, rng) * 0.1
+    mean = np.concatenate([[0.3, -0.2, 1.0], rng.uniform(-2, 2, 4)])
+    Q = np.diag([0.04 ** 2, 0.02 ** 2])
+    _, direct = augment_correct(mean, cov, 1.2, -0.4, Q)
+    gaps = [np.abs(_large_prior_init(mean, cov, 1.2, -0.4, Q, lam, joseph=True)[1] - direct).max()
+            for lam in (1e2, 1e4, 1e6)]
+    assert gaps[0] > 1e-7 and gaps[1] < gaps[0] / 50 and gaps[2] < gaps[1] / 50

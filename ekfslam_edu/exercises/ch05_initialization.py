@@ -2,10 +2,14 @@
 
 Exercises:
 
-- ``inverse_observe(pose, r, phi) -> (m, G_p, G_z)`` (eq. 17-19), compared with
+- ``inverse_observe(pose, r, phi) -> (m, G_p, G_z)`` (eq. 17, 19-20), compared with
   :func:`ekfslam_edu.measurement.inverse_observe`;
 - ``augment(mean, cov, r, phi, Q) -> (mean, cov)`` (eq. 17-20), compared with the literal filter
-  :class:`ekfslam_edu.textbook.TextbookEKFSLAM` adding a new landmark.
+  :class:`ekfslam_edu.textbook.TextbookEKFSLAM` adding a new landmark;
+- ``large_prior_init(mean, cov, r, phi, Q, prior_var) -> (mean, cov)``: Thrun's route (Probabilistic
+  Robotics, Table 10.1): append ``m = g(ξ, z)`` with the prior ``prior_var · I`` and no cross terms, then
+  the normal EKF update (eq. 14-15) with the same observation; compared with the literal filter doing
+  exactly that. As ``prior_var`` grows the result tends to the direct augmentation of eq. 17-20.
 
 Experiment: :class:`NoCrossCovarianceEKFSLAM` is the filter with one "harmless" simplification — a new
 landmark starts uncorrelated with the robot and the map (``Σ_mx = 0``) — and
@@ -36,7 +40,7 @@ def inverse_cases():
 
 @exercise("inverse_observe")
 def check_inverse_observe(func) -> None:
-    """Check ``func(pose, r, phi) -> (m, G_p, G_z)`` against eq. 17-19."""
+    """Check ``func(pose, r, phi) -> (m, G_p, G_z)`` against eq. 17, 19-20."""
     cases = inverse_cases()
     for pose, r, phi in cases:
         inputs = f"pose={np.round(pose, 3).tolist()}, r={r:.3f}, φ={phi:.3f}"
@@ -59,7 +63,7 @@ def check_inverse_observe(func) -> None:
              "the φ column misses the factor r: ∂m/∂φ = r (−sin(θ+φ), cos(θ+φ)) — a bearing error moves the "
              "landmark further the further away it is"),
         ])
-    passed(f"inverse_observe matches eq. 17-19 on {len(cases)} seeded cases")
+    passed(f"inverse_observe matches eq. 17, 19-20 on {len(cases)} seeded cases")
 
 
 def reference_augment(mean, cov, r, phi, Q):
@@ -126,6 +130,59 @@ def check_augment(func) -> None:
         ], atol=1e-12)
         count += 1
     passed(f"augment matches eq. 17-20 on {count} seeded states (0, 1 and 4 landmarks before)")
+
+
+def _reference_large_prior_init(mean, cov, r, phi, Q, prior_var):
+    m, _, _ = measurement.inverse_observe(mean[:3], r, phi)
+    n = mean.size
+    prior = np.zeros((n + 2, n + 2))
+    prior[:n, :n] = cov
+    prior[n:, n:] = prior_var * np.eye(2)
+    n_lm = (n - 3) // 2
+    f = textbook.TextbookEKFSLAM.from_state(np.concatenate([mean, m]), prior, range(n_lm + 1),
+                                            wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
+    f.update(n_lm, r, phi, Q=Q)
+    return f.mean, f.cov
+
+
+def reference_large_prior_init(mean, cov, r, phi, Q, prior_var):
+    """The package's answer to the large-prior exercise (Table 10.1 route), by the literal filter."""
+    return _reference_large_prior_init(mean, cov, r, phi, Q, prior_var)
+
+
+@exercise("large_prior_init")
+def check_large_prior_init(func) -> None:
+    """Check ``func(mean, cov, r, phi, Q, prior_var) -> (mean, cov)``: a large prior, then the normal update."""
+    rng = np.random.default_rng(507)
+    count = 0
+    for n_lm in (0, 1, 3):
+        cov = random_state_cov(n_lm, rng) * 0.1
+        mean = np.concatenate([[*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)], rng.uniform(-3, 3, 2 * n_lm)])
+        r, phi = float(rng.uniform(0.5, 2.5)), float(rng.uniform(-1, 1))
+        Q = np.diag([(0.05 * r) ** 2, 0.02 ** 2])
+        prior_var = 10.0 ** float(rng.uniform(0, 2))
+        n = mean.size
+        inputs = f"a {n}-dim state, z=({r:.3f}, {phi:.3f}), prior_var={prior_var:.3g}"
+        new_mean, new_cov = unpack(call(func, mean.copy(), cov.copy(), r, phi, Q.copy(), prior_var,
+                                        name="large_prior_init"), 2, "mean, cov", "large_prior_init")
+        exp_mean, exp_cov = _reference_large_prior_init(mean, cov, r, phi, Q, prior_var)
+        m, _, _ = measurement.inverse_observe(mean[:3], r, phi)
+        prior = np.zeros((n + 2, n + 2))
+        prior[:n, :n] = cov
+        prior[n:, n:] = prior_var * np.eye(2)
+        direct_mean, direct_cov = _reference_augment(mean, cov, r, phi, Q)
+        compare(new_mean, exp_mean, "the mean after initialising and updating", inputs, [
+            (np.concatenate([mean, np.zeros(2)]),
+             "the new landmark's mean is still 0: place it at m = g(ξ, z) (eq. 17) before the update"),
+        ], atol=1e-9)
+        compare(new_cov, exp_cov, "the covariance after initialising and updating", inputs, [
+            (prior, "this is the prior before the update: now run the normal EKF update (eq. 14-15) with the "
+                    "same observation z on the augmented state"),
+            (direct_cov, "this is the direct augmentation (eq. 17-20), the limit for prior_var → ∞; the "
+                         "exercise asks for the large-prior route at the given finite prior_var"),
+        ], atol=1e-9)
+        count += 1
+    passed(f"large_prior_init matches the large prior + update of Table 10.1 on {count} seeded states")
 
 
 # ------------------------------------------------------------------ the experiment
@@ -238,6 +295,16 @@ HINTS = {
          "cov[:3, :]), and Σ_xm = Σ_mxᵀ on the other side: the result must stay symmetric.",
         "out = zeros((n+2, n+2)); out[:n, :n] = Σ; out[n:, :n] = G_p Σ[:3, :]; out[:n, n:] = out[n:, :n].T; "
          "out[n:, n:] = Σ_m.",
+    ],
+    "large_prior_init": [
+        "Two steps: first append the landmark as if nothing were known about it, then treat the same "
+         "observation as an ordinary re-observation (Probabilistic Robotics, Table 10.1).",
+        "The prior: mean m = g(ξ, z) (eq. 17) appended to the state; covariance [[Σ, 0], [0, prior_var·I]] — "
+         "no cross terms, the update will create them.",
+        "The update is notebook 04's: H_t = H_ν F_i at the new landmark's index n (eq. 14), S = H_t P H_tᵀ + Q, "
+         "K = P H_tᵀ S⁻¹, μ += K ν, P = (I − K H_t) P (eq. 15). The innovation ν is zero: m was placed on z.",
+        "P = zeros((n+2, n+2)); P[:n, :n] = cov; P[n:, n:] = prior_var * eye(2); mu = concatenate([mean, m]); "
+         "then z_hat, H_nu = measurement.observe(mu[:3], mu[n:]); H_t = H_nu @ projection_F_i(n + 2, n); …",
     ],
 }
 hint = hint_ladder(HINTS)
