@@ -12,8 +12,12 @@ from ekfslam_edu.camera import Camera, marker_corners_world, mount_transform
 
 @pytest.fixture(scope="module")
 def scene():
-    """A small floor with three markers ahead of a robot at the origin, rendered with noise and blur."""
-    cfg = simulate.SimConfig()
+    """A small floor with three markers ahead of a robot at the origin, rendered with noise and blur.
+
+    With a linear tone curve (``tone_gamma=1``): these tests are about the geometry of the front end, where
+    a symmetric blur must move no edge; the bundled run's gamma-encoded images shift every dark-on-light
+    edge, which its camera.json's measured ``edge_offset_px`` corrects (tested with the calibration)."""
+    cfg = simulate.SimConfig(tone_gamma=1.0)
     cam = simulate.make_camera(cfg)
     markers = {7: np.array([0.9, 0.15]), 12: np.array([1.35, -0.35]), 30: np.array([0.7, -0.3])}
     yaws = {7: 0.4, 12: -1.1, 30: 2.5}

@@ -63,7 +63,9 @@ def test_bundled_run_drives_laps_and_dead_reckoning_drifts():
     ds_l, ds_r = run.wheel_displacements()
     dr = dead_reckoning(run.truth_poses[0], ds_l, ds_r, run.wheelbase)
     err = np.hypot(*(dr[:, :2] - run.truth_poses[:, :2]).T)
-    assert 0.1 <= err.max() <= 1.5                                    # drifts, but stays a believable robot
+    # drifts (wheel radii 0.5 % apart, wheelbase 2 % off: data/README.md), but stays a believable robot:
+    # under 2 m off after 32 m
+    assert 0.1 <= err.max() <= 2.0
     assert err[: 50 * 5].max() < 0.05                                 # first 5 s: close to truth
 
 
