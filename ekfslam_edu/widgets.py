@@ -93,7 +93,7 @@ def motion_banana_data(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples=4
     sigma_u = motion.control_covariance(ds_l, ds_r, k)
     for i in range(steps):
         path[i + 1], G_xi, G_u = motion.odometry_step(path[i], ds_l, ds_r, b)
-        cov = G_xi @ cov @ G_xi.T + G_u @ sigma_u @ G_u.T              # eq. 3, 4 (the robot block of eq. 8)
+        cov = G_xi @ cov @ G_xi.T + G_u @ sigma_u @ G_u.T              # eq. 3, 4 (the robot block of eq. 6)
 
     samples = np.zeros((n_samples, 3))
     for j in range(n_samples):

@@ -22,7 +22,7 @@ def random_state_cov(n_landmarks: int, rng) -> np.ndarray:
 
 
 def full_matrix_prediction(cov, G_xi, G_u, sigma_u) -> np.ndarray:
-    """eq. 6-8 literally: ``G_t = I + F_xᵀ (G_ξ − I) F_x``, ``Σ' = G_t Σ G_tᵀ + F_xᵀ (G_u Σ_u G_uᵀ) F_x``."""
+    """eq. 6-8 literally: ``G_t = I + F_xᵀ (G_ξ − I) F_x`` (eq. 7), ``Σ' = G_t Σ G_tᵀ + F_xᵀ (G_u′ Σ_u G_u′ᵀ) F_x`` (eq. 6, 8)."""
     n = cov.shape[0]
     F_x = textbook.projection_F_x(n)
     G_t = np.eye(n) + F_x.T @ (G_xi - np.eye(3)) @ F_x
@@ -43,7 +43,7 @@ def prediction_cases():
 
 @exercise("predict_covariance")
 def check_predict_covariance(func) -> None:
-    """Check ``func(cov, G_xi, G_u, sigma_u) -> new_cov`` against the full-matrix eq. 8."""
+    """Check ``func(cov, G_xi, G_u, sigma_u) -> new_cov`` against the full-matrix eq. 6."""
     cases = prediction_cases()
     for cov, G_xi, G_u, sigma_u in cases:
         n = cov.shape[0]
@@ -68,12 +68,12 @@ def check_predict_covariance(func) -> None:
                          "G_ξ Σ_ξm (and Σ_mξ its transpose)"),
             (one_sided, "Σ_ξm was updated but Σ_mξ was not: the result is not symmetric; set Σ_mξ = Σ_ξmᵀ"),
             (wrong_cross, "the cross-covariance used G_ξᵀ; it is G_ξ Σ_ξm (rows of G_ξ act on the robot rows)"),
-            (no_noise, "the motion noise is missing: add G_u Σ_u G_uᵀ to the robot block (eq. 7, 8)"),
+            (no_noise, "the motion noise is missing: add G_u Σ_u G_uᵀ to the robot block (eq. 6)"),
         ]
         if n > 3 and np.shape(got) == (3, 3):
             raise ExerciseFailed(f"predict_covariance for {inputs}: you returned only the 3×3 robot block; "
                                  f"return the whole {n}×{n} state covariance")
-        compare(got, expected, "the predicted covariance (eq. 8)", inputs, hints, atol=1e-12)
+        compare(got, expected, "the predicted covariance (eq. 6)", inputs, hints, atol=1e-12)
     passed(f"predict_covariance equals the full-matrix G_t Σ G_tᵀ + F_xᵀ R F_x on {len(cases)} seeded states "
            f"(up to {max(c[0].shape[0] for c in cases)}×{max(c[0].shape[0] for c in cases)})")
 
