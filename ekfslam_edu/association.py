@@ -29,6 +29,17 @@ The rules:
   list"): a new landmark is provisional until it has been seen in ``min_observations`` frames; one not
   confirmed within ``window`` frames of its creation is removed from the state
   (:meth:`EKFSLAM.remove_landmark`), so one bad observation does not leave a spurious landmark.
+- :class:`TentativeLandmarks` — the same counter rule with the provisional landmarks kept *out* of the
+  state (a tentative list in world coordinates): a tentative landmark corrects neither the pose nor the
+  map until it is confirmed.
+
+Robustness where the sensor is ambiguous (close landmarks, e.g. MR.CLAM's tube clusters):
+
+- the likelihood-ratio (unique-compatibility) test: a pairing that a second landmark explains nearly
+  as well is rejected instead of guessed (``ambiguity_ratio``; for JCBB against jointly compatible
+  rival hypotheses);
+- Table 10.2's α: no new landmark inside the gate of an existing one (rejected instead);
+- optionally, mutual exclusion in a frame (``JCBB(crowd_rule=True)``).
 
 :class:`AssociationLog` scores an associator against ground-truth ids (precision, recall, spurious
 and missed landmarks, map error); :func:`inject_misread_ids` makes wrong ids for the gate experiment.
@@ -55,6 +66,12 @@ REJECT = "reject"
 
 CHOICES = ("known", "nn", "jcbb")
 
+#: JCBB's default likelihood ratio a pairing must beat every jointly compatible rival by: 100:1, the
+#: "decisive" step of Jeffreys' evidence scale. Chosen on the room run (no change: 99.93 % precision)
+#: and MR.CLAM Dataset 6 robot 3 only (precision 63 → 79 %, spurious landmarks 19 → 4, aligned map
+#: RMSE 6.6 → 0.88× known's; ``inf``, strict unique compatibility, gave 78 % and 1.0×).
+DEFAULT_AMBIGUITY_RATIO = 100.0
+
 
 class Decision(NamedTuple):
     """What to do with one observation: ``target`` is a landmark id, :data:`NEW` or :data:`REJECT`."""
@@ -80,6 +97,15 @@ def _probability(p, name: str) -> float:
     if not 0.0 < p < 1.0:
         raise ValueError(f"{name} must lie in (0, 1), got {p}")
     return p
+
+
+def _ratio(v, name: str):
+    """``None`` (test off) or a likelihood ratio ≥ 1 (``inf``: any second compatible landmark refuses)."""
+    if v is None:
+        return None
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or math.isnan(v) or v < 1.0:
+        raise ValueError(f"{name} must be None or a number >= 1, got {v!r}")
+    return float(v)
 
 
 def _positive_int(v, name: str) -> int:
@@ -170,6 +196,38 @@ class MapPrediction:
         nu = self.innovations(z)
         return np.einsum("mni,mnij,mnj->mn", nu, np.linalg.inv(S), nu)
 
+    def log_likelihoods(self, z: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """``ℓ_ij = −½ (d²_ij + ln det S_ij)`` (the Gaussian log-likelihood up to a shared constant): (M, N).
+
+        What the likelihood-ratio ambiguity test compares; ``d²`` alone would ignore that a landmark
+        with a wide ``S`` explains any observation poorly (Blackman & Popoli 1999, 6.2).
+        """
+        N = len(self.ids)
+        if N == 0:
+            return np.empty((z.shape[0], 0))
+        blocks = np.stack([self.HPH[2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(N)])
+        S = blocks[None, :, :, :] + Q[:, None, :, :]
+        nu = self.innovations(z)
+        d2 = np.einsum("mni,mnij,mnj->mn", nu, np.linalg.inv(S), nu)
+        return -0.5 * (d2 + np.log(np.linalg.det(S)))
+
+    def joint_log_likelihood(self, pairs, z: np.ndarray, Q: np.ndarray):
+        """``(D², ℓ)`` of a hypothesis: its joint NIS and ``ℓ = −½ (D² + ln det S)`` with the joint ``S``."""
+        k = len(pairs)
+        if k == 0:
+            return 0.0, 0.0
+        idx = np.array([[2 * j, 2 * j + 1] for _, j in pairs]).reshape(-1)
+        S = self.HPH[np.ix_(idx, idx)].copy()
+        nu = np.empty(2 * k)
+        for a, (i, j) in enumerate(pairs):
+            S[2 * a:2 * a + 2, 2 * a:2 * a + 2] += Q[i]
+            d = z[i] - self.z_hat[j]
+            nu[2 * a:2 * a + 2] = d[0], wrap_angle(d[1])
+        L = np.linalg.cholesky(S)
+        w = np.linalg.solve(L, nu)
+        D2 = float(w @ w)
+        return D2, -0.5 * (D2 + 2.0 * float(np.sum(np.log(np.diag(L)))))
+
     def joint_nis(self, pairs, z: np.ndarray, Q: np.ndarray) -> float:
         """Joint ``D² = νᵀ S⁻¹ ν`` of the stacked innovation of ``pairs`` [(obs i, landmark slot j)].
 
@@ -253,6 +311,81 @@ class LandmarkQuality:
         return gone
 
 
+class TentativeLandmarks(LandmarkQuality):
+    """Conservative initialisation: a new landmark waits on a tentative list, outside the filter's state.
+
+    The textbook's provisional list (Probabilistic Robotics 10.3.3) with its counter rule, kept out of
+    the EKF (as in Dissanayake et al., IEEE T-RA 17(3), 2001, VI.B, and Leonard & Durrant-Whyte's
+    track initiation): an observation that the associator calls :data:`NEW` becomes a tentative point
+    ``m = g(ξ, z)`` with ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` (eq. 17-20). A later :data:`NEW`
+    observation whose world point is inside the χ²(2) gate of exactly one tentative point counts as a
+    re-observation of it; at ``min_observations`` frames (its creation counts as one) the landmark is
+    confirmed and enters the state from that observation (eq. 17-20). Until then it has no state, so it
+    neither corrects the robot pose nor the map; a wrong one costs nothing. One compatible with two
+    tentative points is refused (ambiguous); points not confirmed within ``window`` frames are dropped.
+
+    Parameters
+    ----------
+    window, min_observations
+        As for :class:`LandmarkQuality`.
+    gate_probability : float
+        In (0, 1): the χ²(2) gate between an observation's world point and a tentative point.
+    """
+
+    def __init__(self, window: int = 20, min_observations: int = 3, gate_probability: float = 0.99):
+        self.gate = chi2_threshold(_probability(gate_probability, "gate_probability"), 2)
+        super().__init__(window, min_observations)
+
+    def reset(self) -> None:
+        super().reset()
+        self.candidates: list[dict] = []      # {"m", "P", "created", "seen", "last"}
+        self.dropped = 0                      # tentative points never confirmed
+
+    def world_point(self, slam, r: float, phi: float):
+        """``(m, Σ_m)`` of an observation from the current pose (eq. 17-20; the pose's own uncertainty included)."""
+        from ekfslam_edu.measurement import inverse_observe
+        m, G_p, G_z = inverse_observe(slam.pose, r, phi)
+        P = G_p @ slam.pose_cov @ G_p.T + G_z @ slam.noise(r, phi) @ G_z.T
+        return np.asarray(m, dtype=float), 0.5 * (P + P.T)
+
+    def propose(self, slam, r: float, phi: float, frame: int) -> str:
+        """A :data:`NEW` observation: ``"confirm"`` (create the landmark now), ``"tentative"`` (kept on
+        the list) or ``"ambiguous"`` (two tentative points could have made it; not used)."""
+        m, P = self.world_point(slam, r, phi)
+        hits = []
+        for c in self.candidates:
+            d = m - c["m"]
+            if float(d @ np.linalg.solve(P + c["P"], d)) <= self.gate:
+                hits.append(c)
+        if len(hits) >= 2:
+            return "ambiguous"
+        if not hits:
+            self.candidates.append({"m": m, "P": P, "created": frame, "seen": 1, "last": frame, "n": 1})
+            return "tentative"
+        c = hits[0]
+        c["n"] += 1
+        c["m"] = c["m"] + (m - c["m"]) / c["n"]     # running mean of the world points; Σ: the latest one's
+        c["P"] = P
+        if c["last"] != frame:
+            c["seen"] += 1
+            c["last"] = frame
+        if c["seen"] >= self.min_observations:
+            self.candidates = [o for o in self.candidates if o is not c]
+            return "confirm"
+        return "tentative"
+
+    @property
+    def provisional(self) -> list[int]:
+        return []                              # nothing provisional is ever in the state
+
+    def after_frame(self, slam, frame: int) -> list[int]:
+        """The counter rule: tentative points not confirmed within ``window`` frames are dropped."""
+        keep = [c for c in self.candidates if frame - c["created"] < self.window]
+        self.dropped += len(self.candidates) - len(keep)
+        self.candidates = keep
+        return []
+
+
 # ------------------------------------------------------------------ the interface
 class Association:
     """Base: per-frame association, then the filter updates, then the landmark-quality rule.
@@ -319,7 +452,13 @@ class Association:
             if d.target is REJECT:
                 out.append(Outcome(k, REJECT, None, None))
                 continue
-            if d.target is NEW:
+            if d.target is NEW and isinstance(self.quality, TentativeLandmarks):
+                if self.quality.propose(slam, d.r, d.phi, self.frame) != "confirm":
+                    out.append(Outcome(k, REJECT, None, None))      # waits on the tentative list (or ambiguous)
+                    continue
+                lid = self.new_landmark_id(slam)
+                res = slam.update(lid, d.r, d.phi)
+            elif d.target is NEW:
                 lid = self.new_landmark_id(slam)
                 res = slam.update(lid, d.r, d.phi)
                 if self.quality is not None:
@@ -378,8 +517,12 @@ class KnownAssociation(Association):
 class _GeometricAssociation(Association):
     """Shared parameters of the id-free rules: the χ²(2) gate and the new-landmark threshold α."""
 
-    def __init__(self, gate_probability=0.99, alpha=None, quality="default", first_new_id=0):
+    def __init__(self, gate_probability=0.99, alpha=None, quality="default", first_new_id=0,
+                 ambiguity_ratio=None):
         self.gate_probability = _probability(gate_probability, "gate_probability")
+        # the likelihood-ratio test against a second compatible landmark (None or inf: off)
+        self.ambiguity_ratio = _ratio(ambiguity_ratio, "ambiguity_ratio")
+        self.log_ratio = math.inf if self.ambiguity_ratio is None else math.log(self.ambiguity_ratio)
         self.gate = chi2_threshold(self.gate_probability, 2)
         # default α: well beyond the gate, so an observation just outside it is rejected, not mapped twice
         self.alpha = chi2_threshold(1 - 1e-6, 2) if alpha is None else nonnegative_scalar(alpha, "alpha")
@@ -389,6 +532,16 @@ class _GeometricAssociation(Association):
         if isinstance(quality, str) and quality == "default":
             quality = LandmarkQuality()
         super().__init__(quality, first_new_id)
+
+    def _ambiguous(self, ll_row, d2_row, j: int) -> bool:
+        """Is pairing with slot ``j`` ambiguous? True when another landmark is inside the gate too and
+        the likelihood ratio of the two is below ``ambiguity_ratio`` (an *unique-compatibility* /
+        sequential likelihood-ratio test: Bar-Shalom & Fortmann 1988, ch. 6; Neira & Tardós 2001, II;
+        Bailey 2002, 4.2: refuse a pairing another landmark explains nearly as well)."""
+        if self.ambiguity_ratio is None:
+            return False
+        others = [k for k in range(len(d2_row)) if k != j and d2_row[k] <= self.match_gate]
+        return bool(others) and ll_row[j] - max(ll_row[k] for k in others) < self.log_ratio
 
     def _unpaired(self, d2_row) -> str:
         """Thrun's Table 10.2 rule for an observation left unpaired: new if the best d² exceeds α."""
@@ -411,7 +564,14 @@ class NearestNeighbour(_GeometricAssociation):
         ≥ 0: Mahalanobis distance (squared) beyond which an observation founds a new landmark
         (default the χ²(2) quantile at 1 - 10⁻⁶, 27.6).
     quality : LandmarkQuality or None
-        The landmark-quality rule (default ``LandmarkQuality()``).
+        The landmark-quality rule (default ``LandmarkQuality()``; :class:`TentativeLandmarks` keeps new
+        landmarks out of the state until confirmed).
+    ambiguity_ratio : float or None
+        ≥ 1: refuse a pairing when a second landmark inside the gate is less than this many times less
+        likely (:meth:`_ambiguous`; ``inf``: strict unique compatibility). Default ``None`` (off): on
+        MR.CLAM robot 3 the individual gates overlap so often that the test left 11 % of the
+        observations used, the pose drifted and precision stayed at 53 % (JCBB's joint test, which
+        knows the pose correlation, is where it pays).
     """
 
     name = "nn"
@@ -420,18 +580,23 @@ class NearestNeighbour(_GeometricAssociation):
         z, Q = _observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
         d2 = pred.mahalanobis(z, Q)
+        ll = pred.log_likelihoods(z, Q) if self.ambiguity_ratio is not None else None
         target = [None] * len(z)
+        refused = [False] * len(z)
         taken = set()
         if d2.size:
             for flat in np.argsort(d2, axis=None):          # greedy: the most compatible pairs first
                 i, j = divmod(int(flat), d2.shape[1])
                 if d2[i, j] > self.match_gate:
                     break
-                if target[i] is None and j not in taken:
+                if target[i] is None and not refused[i] and j not in taken:
+                    if ll is not None and self._ambiguous(ll[i], d2[i], j):
+                        refused[i] = True            # ambiguity is a rejection, not a guess
+                        continue
                     target[i] = pred.ids[j]
                     taken.add(j)
-        return [Decision(target[i] if target[i] is not None else self._unpaired(d2[i]), float(z[i, 0]),
-                         float(z[i, 1])) for i in range(len(z))]
+        return [Decision(target[i] if target[i] is not None else REJECT if refused[i] else self._unpaired(d2[i]),
+                         float(z[i, 0]), float(z[i, 1])) for i in range(len(z))]
 
 
 def jcbb(pred: MapPrediction, z: np.ndarray, Q: np.ndarray, gate: float, joint_probability: float,
@@ -501,14 +666,25 @@ class JCBB(_GeometricAssociation):
     joint_probability : float
         In (0, 1): the joint χ²(2k) test (default: ``gate_probability``).
     alpha, quality
-        As for :class:`NearestNeighbour`.
+        As for :class:`NearestNeighbour` (``quality`` may also be a :class:`TentativeLandmarks`).
+    ambiguity_ratio : float or None
+        ≥ 1: a paired observation is rejected when a rival hypothesis that changes only its landmark is
+        jointly compatible too and less than this many times less likely (:meth:`_ambiguous_in_hypothesis`;
+        default :data:`DEFAULT_AMBIGUITY_RATIO`; ``inf``: any jointly compatible rival; ``None``: off).
+    crowd_rule : bool
+        Mutual exclusion (:meth:`_crowded`): an unpaired observation whose gated landmarks are all taken
+        in its frame founds a new landmark (default off: on robot 3 of MR.CLAM it raised precision
+        by 1 % but the aligned map error 5×).
     """
 
     name = "jcbb"
 
     def __init__(self, gate_probability=0.99, joint_probability=None, alpha=None, quality="default",
-                 first_new_id=0):
-        super().__init__(gate_probability, alpha, quality, first_new_id)
+                 first_new_id=0, ambiguity_ratio=DEFAULT_AMBIGUITY_RATIO, crowd_rule=False):
+        super().__init__(gate_probability, alpha, quality, first_new_id, ambiguity_ratio)
+        if not isinstance(crowd_rule, (bool, np.bool_)):
+            raise TypeError(f"crowd_rule must be a bool, got {type(crowd_rule).__name__}")
+        self.crowd_rule = bool(crowd_rule)
         self.joint_probability = self.gate_probability if joint_probability is None else _probability(
             joint_probability, "joint_probability")
         self.last_nodes = 0
@@ -517,15 +693,65 @@ class JCBB(_GeometricAssociation):
         z, Q = _observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
         pairing, _, d2, self.last_nodes = jcbb(pred, z, Q, self.match_gate, self.joint_probability)
-        return [Decision(pred.ids[j] if j is not None else self._unpaired(d2[i]), float(z[i, 0]), float(z[i, 1]))
-                for i, j in enumerate(pairing)]
+        refused = self._ambiguous_in_hypothesis(pred, z, Q, d2, pairing)
+        crowded = self._crowded(d2, pairing) if self.crowd_rule else [False] * len(pairing)
+        out = []
+        for i, j in enumerate(pairing):
+            if crowded[i]:
+                target = NEW
+            elif refused[i]:
+                target = REJECT
+            else:
+                target = pred.ids[j] if j is not None else self._unpaired(d2[i])
+            out.append(Decision(target, float(z[i, 0]), float(z[i, 1])))
+        return out
+
+    def _crowded(self, d2, pairing) -> list[bool]:
+        """Mutual exclusion (one landmark, one detection per frame): an observation left unpaired
+        whose gated landmarks are all paired with other observations of the same frame saw a landmark
+        not yet in the map, even if it lies inside an existing one's gate (Table 10.2's α would reject
+        it, and a cluster of close landmarks would stay one landmark)."""
+        used = {j for j in pairing if j is not None}
+        out = []
+        for i, j in enumerate(pairing):
+            gated = set(np.flatnonzero(d2[i] <= self.match_gate).tolist()) if d2.size else set()
+            out.append(j is None and bool(gated) and gated <= used)
+        return out
+
+    def _ambiguous_in_hypothesis(self, pred, z, Q, d2, pairing) -> list[bool]:
+        """Per observation: does JCBB's best hypothesis have a rival in which only this observation's
+        landmark changes, that is jointly compatible too and whose likelihood is within ``ambiguity_ratio``
+        of the best? Then the frame does not decide it, and the observation is rejected (the
+        likelihood-ratio test of :meth:`_ambiguous`, applied to the joint hypothesis)."""
+        M = len(pairing)
+        refused = [False] * M
+        if self.ambiguity_ratio is None:
+            return refused
+        pairs = [(i, j) for i, j in enumerate(pairing) if j is not None]
+        if not pairs:
+            return refused
+        limit = chi2_threshold(self.joint_probability, 2 * len(pairs))
+        _, ll_best = pred.joint_log_likelihood(pairs, z, Q)
+        used = {j for _, j in pairs}
+        for a, (i, j) in enumerate(pairs):
+            for k in np.flatnonzero(d2[i] <= self.match_gate):
+                if int(k) == j or int(k) in used:
+                    continue
+                rival = pairs[:a] + [(i, int(k))] + pairs[a + 1:]
+                D2, ll = pred.joint_log_likelihood(rival, z, Q)
+                if D2 <= limit and ll_best - ll < self.log_ratio:
+                    refused[i] = True
+                    break
+        return refused
 
 
-def make_association(name: str, gate_probability=None, alpha=None, window=None, min_observations=None):
+def make_association(name: str, gate_probability=None, alpha=None, window=None, min_observations=None,
+                     ambiguity_ratio="default", tentative=False):
     """An associator by name (``known``, ``nn``, ``jcbb``), all parameters checked before anything runs.
 
-    ``None`` keeps a parameter's default. For ``known``, ``gate_probability`` turns on the misread-id
-    gate and the landmark-quality parameters are not used.
+    ``None`` keeps a parameter's default (``ambiguity_ratio``: ``"default"`` keeps it, ``None`` turns the
+    test off). ``tentative`` uses :class:`TentativeLandmarks` instead of :class:`LandmarkQuality`. For
+    ``known``, ``gate_probability`` turns on the misread-id gate and the other parameters are not used.
     """
     if name not in CHOICES:
         raise ValueError(f"association must be one of {', '.join(CHOICES)}; got {name!r}")
@@ -534,7 +760,9 @@ def make_association(name: str, gate_probability=None, alpha=None, window=None, 
             raise ValueError("alpha, window and min_observations apply to nn and jcbb, not to known association")
         return KnownAssociation(gate_probability)
     q = {k: v for k, v in (("window", window), ("min_observations", min_observations)) if v is not None}
-    kw = {"alpha": alpha, "quality": LandmarkQuality(**q)}
+    kw = {"alpha": alpha, "quality": (TentativeLandmarks if tentative else LandmarkQuality)(**q)}
+    if not (isinstance(ambiguity_ratio, str) and ambiguity_ratio == "default"):
+        kw["ambiguity_ratio"] = ambiguity_ratio
     if gate_probability is not None:
         kw["gate_probability"] = gate_probability
     return (NearestNeighbour if name == "nn" else JCBB)(**kw)
