@@ -36,7 +36,7 @@ import gzip
 import math
 import re
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -276,6 +276,38 @@ class MrclamRobot:
         obs_step = np.searchsorted(grid, self.meas_t[keep])
         return EventStream(grid, ds_l, ds_r, obs_step, self.meas_t[keep], self.meas_subject[keep],
                            self.meas_r[keep], self.meas_phi[keep])
+
+    def calibrated(self, latency_s: float = 0.0, speed_scale: float = 1.0, turn_scale: float = 1.0,
+                   range_offset: float = 0.0, range_scale: float = 0.0, bearing_offset: float = 0.0,
+                   bearing_scale: float = 0.0) -> MrclamRobot:
+        """This robot with its systematic errors (fitted against Vicon on one robot) taken out.
+
+        - **Commands act late and short.** A velocity command logged at ``t`` moves the robot from
+          ``t + latency_s`` (the command is logged before the drive executes it), and the robot moves
+          ``speed_scale · v`` and turns ``turn_scale · ω`` (acceleration limits, slip, the effective wheel
+          base differing from 0.235 m): command times are shifted, ``v`` and ``ω`` scaled.
+        - **The barcodes sit on the surface of tubes whose Vicon position is the centre**, so a range is
+          short by about the tube radius; the camera's range and bearing may also scale. With the
+          measured error modelled as ``e_r = range_offset + range_scale · r`` and
+          ``e_φ = bearing_offset + bearing_scale · φ``, each measurement becomes ``r − e_r``, ``φ − e_φ``.
+
+        The defaults change nothing. Truth, landmarks and counts are shared with this robot.
+        """
+        for name, v in (("latency_s", latency_s), ("speed_scale", speed_scale), ("turn_scale", turn_scale),
+                        ("range_offset", range_offset),
+                        ("range_scale", range_scale), ("bearing_offset", bearing_offset),
+                        ("bearing_scale", bearing_scale)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(v):
+                raise ValueError(f"calibrated: {name} must be a finite number, got {v!r}")
+        if not speed_scale > 0 or not turn_scale > 0 or not range_scale > -1 or not bearing_scale > -1:
+            raise ValueError("calibrated: speed_scale and turn_scale must be > 0, range_scale and "
+                             "bearing_scale > -1")
+        r = self.meas_r - (range_offset + range_scale * self.meas_r)
+        if np.any(r <= 0):
+            raise ValueError(f"calibrated: range_offset {range_offset} makes a range ≤ 0")
+        phi = wrap_angle(self.meas_phi - (bearing_offset + bearing_scale * self.meas_phi))
+        return replace(self, odom_t=self.odom_t + float(latency_s), v=self.v * float(speed_scale),
+                       omega=self.omega * float(turn_scale), meas_r=r, meas_phi=phi)
 
     def summary_line(self) -> str:
         d = self.dropped

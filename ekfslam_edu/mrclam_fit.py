@@ -166,29 +166,151 @@ def choose_model(x, e) -> dict:
             "eq10_floor": {"k": full["k"], "sigma_min": full["sigma_min"]}, "constant_sigma": const["sigma_min"]}
 
 
+# ------------------------------------------------------------------ systematic errors (calibration)
+def _odometry_nll(robot, window, latency_s, speed_scale, turn_scale) -> tuple[float, float, int]:
+    """Profile negative log-likelihood of the wheel errors (``k`` at its closed-form ML), ``k``, wheel errors."""
+    eps, var1, _ = wheel_errors(robot.calibrated(latency_s=latency_s, speed_scale=speed_scale,
+                                                 turn_scale=turn_scale), window)
+    k2 = float(np.mean(eps ** 2 / var1))
+    return float(0.5 * np.sum(np.log(2 * math.pi * k2 * var1) + 1.0)), math.sqrt(k2), int(eps.size)
+
+
+# the nested command models: which of (latency, speed scale, turn scale) each one frees
+# (a separate turn scale is not offered: on robot 3 of Dataset 6 its short-window ML is ω × 1.34, yet with it
+# dead reckoning over the whole run on that same robot gets worse, 4.2 → 5.1 m — the windows' proportional
+# noise weights near-still commands most, so the short-window likelihood is no judge of a turn scale)
+COMMAND_MODELS = {"none": (), "latency": ("latency_s",), "latency_speed": ("latency_s", "speed_scale")}
+
+
+def fit_command_model(robot: mrclam.MrclamRobot, window: float) -> dict:
+    """Command latency ``τ``, speed and turn scales (see :meth:`MrclamRobot.calibrated`) by maximum likelihood.
+
+    The likelihood is the odometry fit's (wheel errors over windows, ``k`` profiled out in closed form).
+    Three nested models (:data:`COMMAND_MODELS`: none; ``τ``; ``τ`` and one scale of ``v`` and ``ω``);
+    the lowest BIC (``ln n`` per free parameter, ``n`` the wheel errors) is kept.
+    """
+    start = {"latency_s": 0.1, "speed_scale": 1.0, "turn_scale": 1.0}
+
+    def params(free, p):
+        d = {"latency_s": 0.0, "speed_scale": 1.0, "turn_scale": 1.0}
+        d.update(zip(free, p, strict=True))
+        if free == ("latency_s", "speed_scale"):
+            d["turn_scale"] = d["speed_scale"]            # one scale for v and ω
+        return d
+
+    out = {}
+    for name, free in COMMAND_MODELS.items():
+        if free:
+            def cost(p, free=free):
+                d = params(free, p)
+                if not 0.0 <= d["latency_s"] <= 2.0 or not (0.5 <= d["speed_scale"] <= 2 and 0.5 <= d["turn_scale"] <= 2):
+                    return 1e12
+                return _odometry_nll(robot, window, **d)[0]
+            x0 = np.array([start[f] for f in free])
+            simplex = np.vstack([x0] + [x0 + 0.2 * np.eye(len(free))[i] for i in range(len(free))])
+            r = optimize.minimize(cost, x0, method="Nelder-Mead",
+                                  options={"xatol": 1e-4, "fatol": 1e-3, "initial_simplex": simplex})
+            d = params(free, r.x)
+        else:
+            d = params(free, ())
+        nll, k, n = _odometry_nll(robot, window, **d)
+        out[name] = {**{key: float(v) for key, v in d.items()}, "k": k, "bic": 2 * nll + len(free) * math.log(n)}
+    pick = min(out, key=lambda m: out[m]["bic"])
+    return {"model": pick, **{key: out[pick][key] for key in ("latency_s", "speed_scale", "turn_scale")},
+            "candidates": out}
+
+
+def fit_bias_model(x, e, outlier_z: float = OUTLIER_Z) -> dict:
+    """Systematic error ``e ≈ offset + scale · x`` under the noise ``σ = max(k |x|, σ_min)``, by maximum likelihood.
+
+    Three nested models — none, offset, offset and scale — each fitted by alternating weighted least
+    squares for the bias with :func:`fit_scale_model` for the noise (outliers trimmed as there). They are
+    compared by BIC on the residuals every model calls an inlier (the noise's two parameters counted in
+    each). Returns the chosen ``model``, ``offset``, ``scale`` and every candidate's fit.
+    """
+    x, e = np.asarray(x, dtype=float), np.asarray(e, dtype=float)
+    designs = {"none": np.zeros((x.size, 0)), "offset": np.ones((x.size, 1)),
+               "offset_scale": np.column_stack([np.ones(x.size), x])}
+    fits = {}
+    for name, A in designs.items():
+        beta = np.zeros(A.shape[1])
+        for _ in range(8):
+            noise = fit_scale_model(x, e - A @ beta, outlier_z)
+            if A.shape[1] == 0:
+                break
+            w = 1.0 / np.maximum(noise["k"] * np.abs(x), noise["sigma_min"])
+            inl = noise["inliers"]
+            new = np.linalg.lstsq(A[inl] * w[inl, None], e[inl] * w[inl], rcond=None)[0]
+            if np.allclose(new, beta, atol=1e-7):
+                beta = new
+                break
+            beta = new
+        noise = fit_scale_model(x, e - A @ beta, outlier_z)
+        fits[name] = {"beta": beta, "noise": noise}
+    inl = np.logical_and.reduce([f["noise"]["inliers"] for f in fits.values()])
+    n = int(inl.sum())
+    out = {}
+    for name, f in fits.items():
+        A, nz = designs[name], f["noise"]
+        sigma = np.maximum(nz["k"] * np.abs(x), nz["sigma_min"])
+        nll = _nll(sigma[inl], (e - A @ f["beta"])[inl])
+        b = list(f["beta"]) + [0.0] * (2 - f["beta"].size)
+        out[name] = {"offset": float(b[0]), "scale": float(b[1]), "bic": 2 * nll + (2 + A.shape[1]) * math.log(n)}
+    pick = min(out, key=lambda m: out[m]["bic"])
+    return {"model": pick, "offset": out[pick]["offset"], "scale": out[pick]["scale"], "candidates": out}
+
+
+def choose_fit_robot(folder) -> int:
+    """The rule, fixed before any fit: fit on the robot with the most landmark measurements inside Vicon."""
+    counts = {n: int(np.sum(rb.truth_valid(rb.meas_t)))
+              for n in mrclam.robots_in(folder) for rb in [mrclam.load_robot(folder, n)]}
+    return max(counts, key=lambda n: (counts[n], -n))
+
+
 # ------------------------------------------------------------------ the whole fit
 def fit_noise(robot: mrclam.MrclamRobot, window=None) -> dict:
-    """Fit ``k``, the range and the bearing noise of one robot against Vicon; the recommended configuration.
+    """Fit the systematic and the random errors of one robot against Vicon; the recommended configuration.
 
-    ``window`` defaults to :func:`measurement_interval`. Returns a JSON-ready dict with ``recommended``
-    (the filter's keyword arguments and ``gate_probability``) and the evidence behind it.
+    In order: the command latency and speed scale (:func:`fit_command_model`); ``k`` on the commands so
+    corrected (:func:`fit_odometry_k`); the range and bearing biases (:func:`fit_bias_model`); eq. 10's
+    noise on the bias-corrected residuals (:func:`choose_model`). ``window`` defaults to
+    :func:`measurement_interval`. Returns a JSON-ready dict with ``recommended`` (the filter's keyword
+    arguments, the calibration :meth:`MrclamRobot.calibrated` applies, ``gate_probability``) and the evidence.
     """
     w = measurement_interval(robot) if window is None else float(window)
-    odo = fit_odometry_k(robot, w)
+    cmd = fit_command_model(robot, w)
+    odo = fit_odometry_k(robot.calibrated(latency_s=cmd["latency_s"], speed_scale=cmd["speed_scale"],
+                                          turn_scale=cmd["turn_scale"]), w)
     res = measurement_residuals(robot)
-    rng = choose_model(res["r"], res["e_r"])
-    brg = choose_model(res["phi"], res["e_phi"])
+    rb_bias = fit_bias_model(res["r"], res["e_r"])
+    pb_bias = fit_bias_model(res["phi"], res["e_phi"])
+    e_r = res["e_r"] - (rb_bias["offset"] + rb_bias["scale"] * res["r"])
+    e_phi = wrap_angle(res["e_phi"] - (pb_bias["offset"] + pb_bias["scale"] * res["phi"]))
+    rng = choose_model(res["r"], e_r)
+    brg = choose_model(res["phi"], e_phi)
+    rng["systematic"], brg["systematic"] = rb_bias, pb_bias
+    rng["bias_uncorrected"] = float(np.mean(res["e_r"][np.abs(res["e_r"]) < OUTLIER_Z * rng["constant_sigma"]]))
     return {
         "recommended": {"k": odo["k"], "k_r": rng["k"], "k_phi": brg["k"], "sigma_r_min": rng["sigma_min"],
-                        "sigma_phi_min": brg["sigma_min"], "gate_probability": GATE_PROBABILITY},
-        "fitted_on": {"dataset": robot.folder.name, "robot": robot.robot, "measurements": int(res["r"].size)},
+                        "sigma_phi_min": brg["sigma_min"], "gate_probability": GATE_PROBABILITY,
+                        "latency_s": cmd["latency_s"], "speed_scale": cmd["speed_scale"],
+                        "turn_scale": cmd["turn_scale"],
+                        "range_offset": rb_bias["offset"], "range_scale": rb_bias["scale"],
+                        "bearing_offset": pb_bias["offset"], "bearing_scale": pb_bias["scale"]},
+        "fitted_on": {"dataset": robot.folder.name, "robot": robot.robot, "measurements": int(res["r"].size),
+                      "rule": "the robot with the most landmark measurements inside Vicon (fixed in advance)"},
+        "commands": cmd,
         "odometry": odo,
         "range": rng,
         "bearing": brg,
-        "method": ("k: ML of Vicon wheel-displacement increments over windows of the median measurement "
-                   "interval under Σ_u = diag((kΔs_r)², (kΔs_l)²); range/bearing: ML of σ = max(k x, σ_min) "
-                   "vs constant σ (BIC), outliers |e| > 4σ trimmed and counted; χ²(2) gate 0.999 always (it costs "
-                   "0.1% of consistent re-observations; misreads of known barcodes cannot be caught otherwise)"),
+        "method": ("commands: latency τ, speed and turn scales (none / τ / τ+one scale of v and ω by BIC) maximising the odometry "
+                   "likelihood below; k: ML of Vicon wheel-displacement increments over windows of the median "
+                   "measurement interval under Σ_u = diag((kΔs_r)², (kΔs_l)²) on the corrected commands; "
+                   "range/bearing systematic error e = offset + scale·x (none / offset / offset+scale by BIC, "
+                   "ML with the noise), subtracted from every measurement; noise: ML of σ = max(k x, σ_min) vs "
+                   "constant σ (BIC) on the corrected residuals, outliers |e| > 4σ trimmed and counted; χ²(2) "
+                   "gate 0.999 always (it costs 0.1% of consistent re-observations; misreads of known barcodes "
+                   "cannot be caught otherwise)"),
         "command": f"python -m ekfslam_edu fit-noise DIR --robot {robot.robot}",
     }
 
@@ -202,11 +324,21 @@ def format_fit(fit: dict) -> str:
         f"{o['windows_static']} with a wheel commanded still left out)",
         f"range:      {r['model']}: k_r = {r['k']:.4f}, σ_r,min = {r['sigma_min']:.4f} m "
         f"(BIC eq.10+floor {r['bic_eq10_floor']:.0f}, constant {r['bic_constant']:.0f}); "
-        f"outliers {100 * r['outlier_fraction']:.2f}%, bias {100 * r['bias']:.1f} cm",
+        f"outliers {100 * r['outlier_fraction']:.2f}%, mean error before the bias model "
+        f"{100 * r['bias_uncorrected']:.1f} cm",
         f"bearing:    {b['model']}: k_φ = {b['k']:.4f}, σ_φ,min = {b['sigma_min']:.4f} rad "
         f"(BIC eq.10+floor {b['bic_eq10_floor']:.0f}, constant {b['bic_constant']:.0f}); "
-        f"outliers {100 * b['outlier_fraction']:.2f}%, bias {b['bias']:.4f} rad",
+        f"outliers {100 * b['outlier_fraction']:.2f}%",
         f"gate:       {'none' if rec['gate_probability'] is None else 'χ²(2) ' + str(rec['gate_probability'])}",
+        f"commands:   {fit['commands']['model']}: act {rec['latency_s']:.3f} s late, speed × {rec['speed_scale']:.3f}, "
+        f"turn × {rec['turn_scale']:.3f} (BIC " + ", ".join(
+            f"{m} {c['bic']:.0f}" for m, c in fit["commands"]["candidates"].items()) + ")",
+        f"range bias: {r['systematic']['model']}: e_r = {r['systematic']['offset']:+.4f} m "
+        f"{r['systematic']['scale']:+.4f}·r, subtracted (BIC " + ", ".join(
+            f"{m} {c['bic']:.0f}" for m, c in r["systematic"]["candidates"].items()) + ")",
+        f"bearing bias: {b['systematic']['model']}: e_φ = {b['systematic']['offset']:+.4f} rad "
+        f"{b['systematic']['scale']:+.4f}·φ, subtracted (BIC " + ", ".join(
+            f"{m} {c['bic']:.0f}" for m, c in b["systematic"]["candidates"].items()) + ")",
     ])
 
 
@@ -215,7 +347,8 @@ def _main(argv) -> int:
                description="Fit odometry k and the measurement noise of one MR.CLAM robot against Vicon; "
                            "print the fit and optionally write it as the recommended noise (JSON).")
     p.add_argument("path", help="MR.CLAM dataset folder")
-    p.add_argument("--robot", type=positive_int, default=1)
+    p.add_argument("--robot", type=positive_int, default=None,
+                   help="robot to fit on (default: the one with the most landmark measurements inside Vicon)")
     p.add_argument("--window", type=positive_float, default=None,
                    help="odometry window [s] (default: the median interval between measurements)")
     p.add_argument("--out", default=None, metavar="PATH", help="write the fit here (JSON, e.g. noise.json)")
@@ -225,7 +358,8 @@ def _main(argv) -> int:
         if out.is_dir() or out.name == "":
             raise ValueError(f"--out: {a.out} is a directory, expected a file name")
         atomic.writable_dir(out.parent, "--out")
-    fit = fit_noise(mrclam.load_robot(a.path, a.robot), window=a.window)
+    robot = choose_fit_robot(a.path) if a.robot is None else a.robot
+    fit = fit_noise(mrclam.load_robot(a.path, robot), window=a.window)
     if a.out is not None:
         atomic.write_text(a.out, json.dumps(fit, indent=2) + "\n")
     print(format_fit(fit))

@@ -48,6 +48,9 @@ from ekfslam_edu.summary import summarize_estimate
 
 DEFAULT_NOISE_FILE = mrclam.DEFAULT_DATASET / "noise.json"
 NOISE_KEYS = ("k", "k_r", "k_phi", "sigma_r_min", "sigma_phi_min")
+# the systematic errors fitted with the noise (MrclamRobot.calibrated); a file without them changes nothing
+CALIBRATION_DEFAULTS = {"latency_s": 0.0, "speed_scale": 1.0, "turn_scale": 1.0, "range_offset": 0.0, "range_scale": 0.0,
+                        "bearing_offset": 0.0, "bearing_scale": 0.0}
 # the issue's untuned reference: k = 0.5, constant σ_r = 0.15 m and σ_φ = 0.05 rad, no gate
 UNTUNED_NOISE = {"k": 0.5, "k_r": 0.0, "k_phi": 0.0, "sigma_r_min": 0.15, "sigma_phi_min": 0.05,
                  "gate_probability": None}
@@ -75,7 +78,18 @@ def load_noise(path=None) -> dict:
     if g is not None and (isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g < 1):
         raise ValueError(f"{path}: recommended 'gate_probability' must be null or in (0, 1), got {g!r}")
     out["gate_probability"] = None if g is None else float(g)
+    for key, default in CALIBRATION_DEFAULTS.items():
+        v = rec.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{path}: recommended {key!r} must be a finite number, got {v!r}")
+        out[key] = float(v)
     return out
+
+
+def calibrate(robot: mrclam.MrclamRobot, noise: dict) -> mrclam.MrclamRobot:
+    """``robot`` with the systematic errors of ``noise`` (missing keys: none) taken out
+    (:meth:`MrclamRobot.calibrated`): what the filter consumes."""
+    return robot.calibrated(**{k: noise.get(k, d) for k, d in CALIBRATION_DEFAULTS.items()})
 
 
 @dataclass
@@ -117,7 +131,8 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
         ``k, k_r, k_phi, sigma_r_min, sigma_phi_min`` and ``gate_probability`` (``None``: no gate);
         default :func:`load_noise` (the bundled recommendation).
     stream : :class:`mrclam.EventStream`, optional
-        Default ``robot.events()`` (the whole span); pass ``robot.events(...).subsample(n)`` for a quick run.
+        Default ``calibrate(robot, noise).events()`` (the whole span, the noise's systematic errors taken
+        out); pass ``calibrate(robot, noise).events(...).subsample(n)`` for a quick run (a stream is used as given).
     progress : bool
         Show a tqdm progress bar.
     association : ekfslam_edu.association.Association, optional
@@ -130,7 +145,7 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
     missing = [k for k in NOISE_KEYS if k not in noise]
     if missing:
         raise ValueError(f"noise: missing keys {missing}")
-    stream = robot.events() if stream is None else stream
+    stream = calibrate(robot, noise).events() if stream is None else stream
     t_start = time.perf_counter()
     start = robot.truth_at(stream.t[0])
     own_gate = association is None or association.name == "known"
@@ -234,6 +249,10 @@ def format_summary(s: dict) -> str:
         "Vicon), zero covariance",
         f"noise:             k {nz['k']:.3g}, k_r {nz['k_r']:.3g}, k_φ {nz['k_phi']:.3g}, "
         f"σ_r,min {nz['sigma_r_min']:.3g} m, σ_φ,min {nz['sigma_phi_min']:.3g} rad, {gate}",
+        f"calibration:       commands {nz.get('latency_s', 0.0):.3f} s late, speed × {nz.get('speed_scale', 1.0):.3f}, "
+        f"turn × {nz.get('turn_scale', 1.0):.3f}; range − ({nz.get('range_offset', 0.0):+.4f} m "
+        f"{nz.get('range_scale', 0.0):+.4f}·r), bearing − ({nz.get('bearing_offset', 0.0):+.4f} rad "
+        f"{nz.get('bearing_scale', 0.0):+.4f}·φ)",
         f"gated:             {100 * s['rejected_fraction']:.1f}% of the re-observations rejected",
         f"dropped:           {d['robot']} measurements of robots, {d['unknown_barcode']} of unknown barcodes, "
         f"{d['outside_span']} outside the odometry/Vicon span",

@@ -256,11 +256,12 @@ def test_fit_noise_command_writes_a_loadable_noise_file(tmp_path, capsys):
     out = tmp_path / "noise.json"
     assert cli_main(["fit-noise", str(folder), "--robot", "1", "--out", str(out)]) == 0
     noise = mrclam_run.load_noise(out)
-    assert set(noise) == {*mrclam_run.NOISE_KEYS, "gate_probability"}
+    assert set(noise) == {*mrclam_run.NOISE_KEYS, "gate_probability", *mrclam_run.CALIBRATION_DEFAULTS}
     assert cli_main(["fit-noise", str(folder), "--robot", "3"]) == 2
     assert "robots present: [1]" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_bundled_noise_file_is_what_fit_noise_gives():
     fit = mrclam_fit.fit_noise(mrclam.load_robot(None, 3))
     stored = json.loads((mrclam.DEFAULT_DATASET / "noise.json").read_text())
@@ -341,3 +342,78 @@ def test_range_scale_recovers_a_known_scale_bias(ds):
     rng = np.random.default_rng(4)
     rb.meas_r = r_true / 1.02 + rng.normal(0, 0.002, r_true.size)   # ranges 2 % short
     assert mrclam_fit.range_scale(rb) == pytest.approx(1.02, abs=0.003)
+
+
+# ------------------------------------------------------------------ systematic errors (calibration)
+@pytest.mark.parametrize("offset,scale,model", [(-0.06, 0.012, "offset_scale"), (-0.06, 0.0, "offset"),
+                                                (0.0, 0.0, "none")])
+def test_bias_fit_recovers_known_offset_and_scale(offset, scale, model):
+    rng = np.random.default_rng(5)
+    r = rng.uniform(0.5, 6.0, 20000)
+    e = offset + scale * r + rng.normal(0, np.maximum(0.04 * r, 0.08))
+    e[:100] += 3.0                                                # a few gross outliers
+    fit = mrclam_fit.fit_bias_model(r, e)
+    assert fit["model"] == model
+    assert fit["offset"] == pytest.approx(offset, abs=0.004) and fit["scale"] == pytest.approx(scale, abs=0.002)
+
+
+def _wavy_commands(rb):
+    """Commands that change (a latency is invisible on the constant circle)."""
+    t = rb.odom_t
+    rb.v, rb.omega = 0.15 + 0.1 * np.sin(0.9 * t), 0.4 * np.sin(0.6 * t + 1.0)
+    return rb
+
+
+def test_command_fit_recovers_known_latency_and_speed_scale(ds):
+    rb = _wavy_commands(mrclam.load_robot(ds, 1))
+    moved = rb.calibrated(latency_s=0.2, speed_scale=0.9, turn_scale=0.9).events()   # what the robot did
+    rng = np.random.default_rng(6)
+    true_l = moved.ds_l + rng.normal(0, 0.05 * np.abs(moved.ds_l))
+    true_r = moved.ds_r + rng.normal(0, 0.05 * np.abs(moved.ds_r))
+    rb.truth_t, rb.truth = moved.t.copy(), dead_reckoning(rb.truth_at(moved.t[0]), true_l, true_r, rb.wheelbase)
+    fit = mrclam_fit.fit_command_model(rb, 0.25)
+    assert fit["model"] == "latency_speed"
+    assert fit["latency_s"] == pytest.approx(0.2, abs=0.01) and fit["speed_scale"] == pytest.approx(0.9, abs=0.01)
+    assert fit["candidates"]["none"]["k"] > 2 * fit["candidates"]["latency_speed"]["k"]
+
+
+def test_calibrated_robot_takes_the_systematic_errors_out(ds):
+    rb = mrclam.load_robot(ds, 1)
+    c = rb.calibrated(latency_s=0.2, speed_scale=0.9, turn_scale=1.1, range_offset=-0.05, range_scale=0.01,
+                      bearing_offset=0.02, bearing_scale=-0.01)
+    np.testing.assert_allclose(c.odom_t, rb.odom_t + 0.2)
+    np.testing.assert_allclose(c.v, 0.9 * rb.v)
+    np.testing.assert_allclose(c.omega, 1.1 * rb.omega)
+    np.testing.assert_allclose(c.meas_r, rb.meas_r - (-0.05 + 0.01 * rb.meas_r))
+    np.testing.assert_allclose(c.meas_phi, rb.meas_phi - (0.02 - 0.01 * rb.meas_phi))
+    np.testing.assert_array_equal(rb.calibrated().meas_r, rb.meas_r)          # the defaults change nothing
+    with pytest.raises(ValueError, match="speed_scale"):
+        rb.calibrated(speed_scale=0.0)
+    with pytest.raises(ValueError, match="range_offset"):
+        rb.calibrated(range_offset=float("nan"))
+
+
+def test_run_applies_the_noise_files_calibration(ds):
+    rb = mrclam.load_robot(ds, 1)
+    res = mrclam_fit.measurement_residuals(rb)
+    rb.meas_r = (res["r"] - res["e_r"]) - 0.1                     # every range 10 cm short, no noise
+    rb.meas_phi = wrap_angle(res["phi"] - res["e_phi"])            # bearings exact
+    noise = dict(mrclam_run.UNTUNED_NOISE, gate_probability=None)
+    plain = mrclam_run.summarize(mrclam_run.run_mrclam(rb, noise=noise))
+    fixed = mrclam_run.run_mrclam(rb, noise=dict(noise, range_offset=-0.1))
+    np.testing.assert_allclose(fixed.stream.obs_r, rb.meas_r + 0.1)
+    assert mrclam_run.summarize(fixed)["landmark_rmse_m"] < plain["landmark_rmse_m"] / 3
+
+
+def test_noise_file_without_calibration_changes_nothing_and_bad_values_are_named(tmp_path):
+    p = tmp_path / "n.json"
+    rec = {k: 0.1 for k in mrclam_run.NOISE_KEYS}
+    p.write_text(json.dumps({"recommended": rec}))
+    assert {k: mrclam_run.load_noise(p)[k] for k in mrclam_run.CALIBRATION_DEFAULTS} == mrclam_run.CALIBRATION_DEFAULTS
+    p.write_text(json.dumps({"recommended": dict(rec, latency_s="0.2")}))
+    with pytest.raises(ValueError, match="latency_s"):
+        mrclam_run.load_noise(p)
+
+
+def test_fit_robot_rule_is_the_one_with_most_measurements():
+    assert mrclam_fit.choose_fit_robot(mrclam.DEFAULT_DATASET) == 3            # 4348 vs robot 1's 1534
