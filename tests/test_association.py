@@ -456,3 +456,138 @@ def test_evaluate_scores_a_replay_against_a_reference(room):
     assert 0 < again["pose_rmse"] < 0.1
     with pytest.raises(ValueError, match="truth_poses"):
         A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses[:-1])
+
+
+# ------------------------------------------------------------------ robustness where the sensor is ambiguous
+def _cluster(step=True, separation=0.15):
+    """Landmarks 0 and 1 ``separation`` apart at 3 m, landmark 2 far from both; after one odometry
+    ``step`` the heading is uncertain enough (σ ≈ 4°) that 0 and 1 are both inside the gate of an
+    observation of 1."""
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-4, 1e-4, 1e-6]), **NOISE)
+    for mid, (x, y) in enumerate([(3.0, 0.0), (3.0, separation), (2.0, -1.5)]):
+        slam.update(mid, *measurement.range_bearing(x, y))
+    if step:
+        slam.predict(0.3, 0.32)
+    return slam
+
+
+def _frames_of_1_and_2(slam, n, seed):
+    """``n`` seeded frames: landmark 1 and landmark 2 observed from the filter's pose with the noise Q."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    for _ in range(n):
+        frame = []
+        for lm in (1, 2):
+            z, _ = measurement.observe(slam.pose, slam.landmarks[lm])
+            z = z + rng.multivariate_normal([0.0, 0.0], slam.noise(*z))
+            frame.append((0, float(z[0]), float(z[1])))
+        frames.append(frame)
+    return frames
+
+
+def _count(assoc, slam, frames):
+    targets = [assoc.associate(slam, f) for f in frames]
+    first = [d[0].target for d in targets]
+    return (sum(t == 0 for t in first), sum(t is A.REJECT for t in first), sum(t == 1 for t in first),
+            sum(d[1].target == 2 for d in targets))
+
+
+def test_jcbb_ambiguity_test_turns_wrong_pairings_into_rejections():
+    slam = _cluster()
+    frames = _frames_of_1_and_2(slam, 200, seed=1)
+    wrong0, rejected0, right0, far0 = _count(A.JCBB(quality=None, ambiguity_ratio=None), slam, frames)
+    assert wrong0 > 0 and rejected0 == 0                   # plain JCBB pairs some observations of 1 with 0
+    wrong, rejected, right, far = _count(A.JCBB(quality=None), slam, frames)    # default ratio 100:1
+    assert wrong == 0 and rejected >= wrong0
+    assert far == far0 == len(frames)                      # the unambiguous landmark 2 is always paired
+    # a pose certain enough and landmarks far enough apart to tell 0 from 1: the test refuses nothing
+    sharp = _cluster(step=False, separation=0.5)
+    w, rej, ok, _ = _count(A.JCBB(quality=None), sharp, _frames_of_1_and_2(sharp, 50, seed=2))
+    assert (w, rej, ok) == (0, 0, 50)
+
+
+def test_nearest_neighbour_ambiguity_test_refuses_a_second_compatible_landmark():
+    slam = _cluster()
+    frame = _frames_of_1_and_2(slam, 1, seed=1)[0][:1]     # landmark 1 alone: 0 and 1 both in the gate
+    d2 = A.MapPrediction.of(slam).mahalanobis(*A._observation_arrays(slam, frame))[0]
+    assert np.sum(d2 <= A.chi2_threshold(0.99, 2)) >= 2
+    assert A.NearestNeighbour(quality=None).associate(slam, frame)[0].target in (0, 1)
+    assert A.NearestNeighbour(quality=None, ambiguity_ratio=100.0).associate(slam, frame)[0].target is A.REJECT
+    sharp = _cluster(step=False, separation=0.5)
+    frame = _frames_of_1_and_2(sharp, 1, seed=1)[0][:1]
+    assert A.NearestNeighbour(quality=None, ambiguity_ratio=100.0).associate(sharp, frame)[0].target == 1
+
+
+def test_joint_log_likelihood_of_one_pairing_is_the_individual_one():
+    slam = _cluster()
+    pred = A.MapPrediction.of(slam)
+    z, Q = A._observation_arrays(slam, _frames_of_1_and_2(slam, 1, seed=3)[0])
+    ll, d2 = pred.log_likelihoods(z, Q), pred.mahalanobis(z, Q)
+    for i, j in [(0, 0), (0, 1), (1, 2)]:
+        D2, lj = pred.joint_log_likelihood([(i, j)], z, Q)
+        assert D2 == pytest.approx(d2[i, j]) and lj == pytest.approx(ll[i, j])
+
+
+def test_tentative_landmark_does_not_move_the_pose_and_is_confirmed_by_reobservation():
+    assoc = A.NearestNeighbour(quality=A.TentativeLandmarks(window=5, min_observations=3))
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-3, 1e-3, 1e-3]), **NOISE)
+    slam.update(50, 2.0, 0.5)                               # one mapped landmark, correlated with the pose
+    mean, cov = slam.mean, slam.cov
+    for frame in range(2):                                  # frames 1 and 2 of a new landmark at (3, 0)
+        out = assoc.process(slam, [(0, 3.0 + 0.01 * frame, 0.0)])
+        assert out[0].target is A.REJECT and out[0].landmark_id is None
+        assert np.array_equal(slam.mean, mean) and np.array_equal(slam.cov, cov)   # no state change at all
+        assert slam.landmark_ids == [50]
+    out = assoc.process(slam, [(0, 3.0, 0.005)])            # the third consistent frame confirms it
+    assert out[0].result is not None and out[0].result.new_landmark
+    assert len(slam.landmark_ids) == 2 and assoc.quality.candidates == []
+
+
+def test_tentative_landmark_expires_and_refuses_ambiguity():
+    q = A.TentativeLandmarks(window=3, min_observations=3)
+    assoc = A.NearestNeighbour(quality=q)
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
+    assoc.process(slam, [(0, 3.0, 0.0)])
+    for _ in range(3):
+        assoc.process(slam, [])                             # not re-observed: the counter rule drops it
+    assert q.candidates == [] and q.dropped == 1 and slam.landmark_ids == []
+    # two tentative points 18 cm apart (4σ): an observation between them is refused, not counted
+    assert q.propose(slam, 3.0, 0.0, 10) == "tentative"
+    assert q.propose(slam, 3.0, 0.06, 10) == "tentative"
+    assert len(q.candidates) == 2
+    assert q.propose(slam, 3.0, 0.03, 11) == "ambiguous"
+    assert [c["seen"] for c in q.candidates] == [1, 1]
+
+
+def test_crowd_rule_maps_a_second_landmark_inside_the_gate():
+    slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-4, 1e-4, 1e-4]), **NOISE)
+    slam.update(0, 3.0, 0.0)
+    slam.predict(0.3, 0.32)
+    z0 = measurement.observe(slam.pose, slam.landmarks[0])[0]
+    frame = [(0, *z0), (0, z0[0] - 0.03, z0[1] + 0.03)]     # a second tube 10 cm beside the first
+    d2 = A.MapPrediction.of(slam).mahalanobis(*A._observation_arrays(slam, frame))
+    assert np.all(d2 <= A.chi2_threshold(0.99, 2))          # both observations fit landmark 0 alone
+    plain = [d.target for d in A.JCBB(quality=None).associate(slam, frame)]
+    crowd = [d.target for d in A.JCBB(quality=None, crowd_rule=True).associate(slam, frame)]
+    assert plain == [0, A.REJECT] and crowd == [0, A.NEW]
+
+
+@pytest.mark.parametrize("value", [0.5, -1.0, float("nan"), "high", True])
+def test_ambiguity_ratio_is_checked(value):
+    for cls in (A.NearestNeighbour, A.JCBB):
+        with pytest.raises(ValueError, match="ambiguity_ratio"):
+            cls(ambiguity_ratio=value)
+    with pytest.raises(ValueError, match="ambiguity_ratio"):
+        A.make_association("jcbb", ambiguity_ratio=value)
+
+
+def test_tentative_and_crowd_parameters_are_checked():
+    with pytest.raises(ValueError, match="gate_probability"):
+        A.TentativeLandmarks(gate_probability=1.0)
+    with pytest.raises(ValueError, match="min_observations"):
+        A.TentativeLandmarks(min_observations=0)
+    with pytest.raises(TypeError, match="crowd_rule"):
+        A.JCBB(crowd_rule="yes")
+    assert isinstance(A.make_association("nn", tentative=True).quality, A.TentativeLandmarks)
+    assert A.make_association("jcbb").ambiguity_ratio == A.DEFAULT_AMBIGUITY_RATIO
+    assert A.make_association("jcbb", ambiguity_ratio=None).ambiguity_ratio is None
