@@ -32,7 +32,7 @@ def range_bearing(x, y):
 
 
 def observe(pose, landmark):
-    """Predicted observation ``ẑ = h(ξ, m)`` (eq. 12, 16) and its Jacobian ``H_ν`` (eq. 13).
+    """Predicted observation ``ẑ = h(ξ, m)`` (eq. 11-12, 16) and its Jacobian ``H_ν`` (eq. 13).
 
     Returns
     -------
@@ -63,7 +63,7 @@ def _observe(pose, landmark):
 
 
 def observe_batch(poses, landmarks):
-    """eq. 12 on arrays (no Jacobians): ``poses (..., 3)``, ``landmarks (N, 2)`` → ``r, φ`` of shape ``(..., N)``."""
+    """eq. 11-12 on arrays (no Jacobians): ``poses (..., 3)``, ``landmarks (N, 2)`` → ``r, φ`` of shape ``(..., N)``."""
     poses = np.asarray(poses, dtype=float)[..., None, :]
     landmarks = np.asarray(landmarks, dtype=float)
     dx = landmarks[:, 0] - poses[..., 0]

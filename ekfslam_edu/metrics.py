@@ -52,7 +52,8 @@ def pose_error(estimated, truth) -> np.ndarray:
 
 
 def nees(error, cov):
-    """Normalised estimation error squared ``eᵀ Σ⁻¹ e`` (χ² with dim(e) dof for a consistent filter).
+    """Normalised estimation error squared ``eᵀ Σ⁻¹ e`` (χ² with dim(e) dof for a consistent filter;
+    Bar-Shalom, Li & Kirubarajan 2001, sec. 5.4.2).
 
     ``error`` ``(..., d)`` and ``cov`` ``(..., d, d)`` may be stacks (then an array of NEES values is
     returned, one per stack entry); a single ``(d,)`` error gives a float.
@@ -84,7 +85,7 @@ def pose_nees(poses, pose_covs, true_poses):
 
 
 def nis(innovation, S) -> float:
-    """Normalised innovation squared ``νᵀ S⁻¹ ν``."""
+    """Normalised innovation squared ``νᵀ S⁻¹ ν`` with ``S`` of eq. 15 (Bar-Shalom et al. 2001, sec. 5.4.2)."""
     return nees(innovation, S)
 
 

@@ -9,11 +9,11 @@ The world
 ---------
 - **Motion** (eq. 1). The encoders report wheel displacements ``u = [Δs_l, Δs_r]`` — these are the
   *measured* controls the filter receives. The wheels really moved ``u + w`` with
-  ``w ~ N(0, Σ_u(u))``, ``Σ_u = diag((kΔs_l)², (kΔs_r)²)``, and the true pose follows eq. 1 with the true
+  ``w ~ N(0, Σ_u(u))``, ``Σ_u = diag((kΔs_l)², (kΔs_r)²)`` (eq. 2), and the true pose follows eq. 1 with the true
   displacements. This is precisely what :meth:`EKFSLAM.predict` assumes: it linearises about the
   reported ``u`` and evaluates ``Σ_u`` there, so the truth is drawn from the filter's own model.
 - **Landmarks**: ``n_landmarks`` points on a ring around a circular path (seeded), the same for every run.
-- **Observations** (eq. 10, 12): every landmark whose true range is in ``[min_range, max_range]`` and
+- **Observations** (eq. 10, 11-12): every landmark whose true range is in ``[min_range, max_range]`` and
   whose true bearing is within ``±fov/2`` is seen, once per step, as ``z = h(ξ, m) + v`` with
   ``v ~ N(0, Q)``, ``Q = diag(max(k_r r, σ_r,min)², max(k_φ|φ|, σ_φ,min)²)`` (eq. 10 with floors) at the
   true ``(r, φ)``. The filter evaluates ``Q`` at the measured ``z``; with the floors on the two differ by

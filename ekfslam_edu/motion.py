@@ -1,5 +1,8 @@
 """Differential-drive odometry (Siegwart et al.): the motion model of the course, eq. 1-4.
 
+Eq. 1 is the pose step, eq. 2 the control noise ``Σ_u``, eq. 3 ``G_ξ`` and eq. 4 ``G_u′`` (called
+``G_u`` here; the filter lifts it to the full state as ``G_u = F G_u′``, eq. 8).
+
 Every function returns its value together with the Jacobians the EKF needs. Wheel displacements are
 always passed left first, ``(ds_l, ds_r)``, and the control vector is ``u = [Δs_l, Δs_r]`` (the
 columns of ``G_u`` and the entries of ``Σ_u`` in that order). The article prints eq. 4 with the
@@ -106,7 +109,8 @@ def odometry_step_batch(poses, ds_l, ds_r, wheelbase) -> np.ndarray:
 
 
 def control_covariance(ds_l, ds_r, k):
-    """Control noise ``Σ_u = diag((k Δs_l)², (k Δs_r)²)`` (ordered like ``u = [Δs_l, Δs_r]``).
+    """Control noise ``Σ_u = diag((k Δs_l)², (k Δs_r)²)`` (eq. 2; ordered like ``u = [Δs_l, Δs_r]``,
+    the article prints it right wheel first).
 
     ``k`` is the dimensionless error growth: the standard deviation of a wheel's displacement is
     ``k`` times the displacement, so a robot standing still is certain of standing still.

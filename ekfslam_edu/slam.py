@@ -6,7 +6,7 @@ only what the math says changes:
 
 - ``predict`` (eq. 5-8): the robot block and the robot-map cross-covariance — O(n).
 - ``update`` (eq. 14-15): ``ΣHᵀ`` from the five touched columns, then one rank-2 O(n²) pass over Σ.
-- augmentation (eq. 17-20): a new 2-row/column block, O(n).
+- augmentation (eq. 17-20; ``Σ_m`` is eq. 18, ``Σ_mx`` unnumbered): a new 2-row/column block, O(n).
 
 The 2x2 Cholesky factor, the triangular solves and the symmetric rank-2 pass live in
 :mod:`ekfslam_edu.numerics`. :mod:`ekfslam_edu.textbook` is the same filter written with the literal
@@ -216,7 +216,9 @@ class EKFSLAM:
     def predict(self, ds_l, ds_r) -> None:
         """Move the robot by wheel displacements ``ds_l``, ``ds_r`` (metres).
 
-        ``Σ_ξξ ← G_ξ Σ_ξξ G_ξᵀ + G_u Σ_u G_uᵀ`` and ``Σ_ξm ← G_ξ Σ_ξm``; the map block is untouched.
+        The pose moves by eq. 1 (the mean prediction, eq. 5); the covariance follows eq. 6 (with ``G_t``, eq. 7, and
+        ``G_u = F G_u′``, eq. 8) in blocks: ``Σ_ξξ ← G_ξ Σ_ξξ G_ξᵀ + G_u′ Σ_u G_u′ᵀ`` (``Σ_u``, eq. 2) and
+        ``Σ_ξm ← G_ξ Σ_ξm``; the map block is untouched.
         """
         ds_l, ds_r = finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r")
         n, P = self._n, self._cov
@@ -267,7 +269,7 @@ class EKFSLAM:
         n, mu, P = self._n, self._mu, self._cov
         i = self._index(marker_id)
         cols = [0, 1, 2, i, i + 1]                               # the columns H_t = H_ν F_i touches (eq. 14)
-        z_hat, H_nu = measurement._observe(mu[:3], mu[i:i + 2])   # ẑ and H_ν (eq. 12-13)
+        z_hat, H_nu = measurement._observe(mu[:3], mu[i:i + 2])   # ẑ and H_ν (eq. 11-13)
         nu = z - z_hat
         nu[1] = wrap_angle(float(nu[1]))
         with np.errstate(over="ignore", invalid="ignore"):
@@ -309,7 +311,8 @@ class EKFSLAM:
         return self._scratch[:n, :n]
 
     def _augment(self, marker_id: int, z: np.ndarray, Q: np.ndarray) -> None:
-        """eq. 17-20: append ``m = g(ξ, z)`` with ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` and ``Σ_mx = G_p Σ_ξ,·``."""
+        """eq. 17-20: append ``m = g(ξ, z)`` (eq. 17) with ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` (eq. 18; ``G_p``,
+        ``G_z``: eq. 19-20) and ``Σ_mx = G_p Σ_ξ,·`` (unnumbered in the article)."""
         n = self._n
         with np.errstate(over="ignore", invalid="ignore"):
             m, G_p, G_z = measurement._inverse_observe(self._mu[:3], float(z[0]), float(z[1]))   # eq. 17, 19-20

@@ -113,7 +113,8 @@ class TextbookEKFSLAM:
 
     # ------------------------------------------------------------ Table 10.1
     def predict(self, ds_l, ds_r) -> None:
-        """Table 10.1 lines 2-5 with the odometry model: ``μ = μ + F_xᵀ δ``, ``Σ = G_t Σ G_tᵀ + F_xᵀ R F_x``."""
+        """Table 10.1 lines 2-5 with the odometry model: ``μ = μ + F_xᵀ δ`` (eq. 5), ``Σ = G_t Σ G_tᵀ + F_xᵀ R F_x``
+        (eq. 6, with ``G_t`` of eq. 7 and ``F_xᵀ R F_x = G_u Σ_u G_uᵀ``, ``G_u = F G_u′`` of eq. 8)."""
         n = self._mean.size
         F_x = projection_F_x(n)
         new_pose, G_xi, G_u = motion.odometry_step(self._mean[:3], ds_l, ds_r, self.wheelbase)
@@ -124,7 +125,7 @@ class TextbookEKFSLAM:
         mean[2] = wrap_angle(float(mean[2]))
         G_t = np.eye(n) + F_x.T @ (G_xi - np.eye(3)) @ F_x               # eq. 7
         with np.errstate(over="ignore", invalid="ignore"):
-            R_t = G_u @ sigma_u @ G_u.T                                 # eq. 8: G_u Σ_u G_uᵀ
+            R_t = G_u @ sigma_u @ G_u.T                                 # F_xᵀ R_t F_x = G_u Σ_u G_uᵀ, G_u = F G_u′ (eq. 8)
             cov = G_t @ self._cov @ G_t.T + F_x.T @ R_t @ F_x           # eq. 6
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
             raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
