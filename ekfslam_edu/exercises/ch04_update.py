@@ -2,7 +2,7 @@
 
 Two exercises:
 
-- ``observe(pose, landmark) -> (z_hat, H_nu)``: the range-bearing model ``h`` (eq. 12, 16) and its
+- ``observe(pose, landmark) -> (z_hat, H_nu)``: the range-bearing model ``h`` (eq. 11-12, 16) and its
   Jacobian ``H_ν`` (eq. 13), compared with :func:`ekfslam_edu.measurement.observe`;
 - ``ekf_update(mean, cov, index, z, Q) -> (mean, cov)``: one EKF update with a known landmark
   (eq. 14-15), compared with the literal filter :class:`ekfslam_edu.textbook.TextbookEKFSLAM`,
@@ -36,7 +36,7 @@ def observe_cases():
 
 @exercise("observe")
 def check_observe(func) -> None:
-    """Check ``func(pose, landmark) -> (z_hat, H_nu)`` against eq. 12, 13, 16."""
+    """Check ``func(pose, landmark) -> (z_hat, H_nu)`` against eq. 11-13, 16."""
     cases = observe_cases()
     for pose, lm in cases:
         inputs = f"pose={np.round(pose, 3).tolist()}, landmark={np.round(lm, 3).tolist()}"
@@ -44,7 +44,7 @@ def check_observe(func) -> None:
         exp_z, exp_H = measurement.observe(pose, lm)
         dx, dy = lm - pose[:2]
         raw = np.array([exp_z[0], np.arctan2(dy, dx) - pose[2]])
-        compare(z_hat, exp_z, "z_hat = h(ξ, m) (eq. 12)", inputs, [
+        compare(z_hat, exp_z, "z_hat = h(ξ, m) (eq. 11-12)", inputs, [
             (raw, "the bearing is right only modulo 2π — wrap atan2(δ_y, δ_x) − θ to (-π, π] with wrap_angle"),
             (np.array([exp_z[0], np.arctan2(dy, dx)]), "the bearing is measured from the robot's heading: subtract θ"),
             (np.array([exp_z[0] ** 2, exp_z[1]]), "the range is √q, not q = δᵀδ"),
@@ -67,7 +67,7 @@ def check_observe(func) -> None:
                              "range row has √q"),
             (H_bearing_both, "the bearing row is divided by q√q; it is (δ_y, −δ_x, −q, −δ_y, δ_x)/q"),
         ])
-    passed(f"observe matches h and H_ν (eq. 12, 13, 16) on {len(cases)} seeded cases (two bearings wrap)")
+    passed(f"observe matches h and H_ν (eq. 11-13, 16) on {len(cases)} seeded cases (two bearings wrap)")
 
 
 # ------------------------------------------------------------------ the update
