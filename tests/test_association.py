@@ -591,3 +591,25 @@ def test_tentative_and_crowd_parameters_are_checked():
     assert isinstance(A.make_association("nn", tentative=True).quality, A.TentativeLandmarks)
     assert A.make_association("jcbb").ambiguity_ratio == A.DEFAULT_AMBIGUITY_RATIO
     assert A.make_association("jcbb", ambiguity_ratio=None).ambiguity_ratio is None
+
+
+def test_refuse_exercise_accepts_the_solution_and_names_the_mistakes():
+    from checking import fails
+    from ekfslam_edu.exercises import ch09_association as ex
+
+    def refuse(ll_row, d2_row, j, gate, ratio):
+        rivals = [k for k in range(len(d2_row)) if k != j and d2_row[k] <= gate]
+        return bool(rivals) and ll_row[j] - max(ll_row[k] for k in rivals) < np.log(ratio)
+
+    def every_rival(ll_row, d2_row, j, gate, ratio):         # forgets the gate
+        rivals = [k for k in range(len(d2_row)) if k != j]
+        return bool(rivals) and ll_row[j] - max(ll_row[k] for k in rivals) < np.log(ratio)
+
+    def on_d2(ll_row, d2_row, j, gate, ratio):               # compares d² instead of log-likelihoods
+        rivals = [k for k in range(len(d2_row)) if k != j and d2_row[k] <= gate]
+        return bool(rivals) and min(d2_row[k] for k in rivals) - d2_row[j] < np.log(ratio)
+
+    assert ex.check_refuse(refuse)
+    fails(ex.check_refuse, every_rival, "inside the gate")
+    fails(ex.check_refuse, on_d2, "log-likelihoods")
+    assert len(ex.HINTS["refuse"]) >= 3 and "np.log(ratio)" in ex.HINTS["refuse"][-1]
