@@ -352,7 +352,12 @@ def _main(argv) -> int:
     p.add_argument("--window", type=positive_float, default=None,
                    help="odometry window [s] (default: the median interval between measurements)")
     p.add_argument("--out", default=None, metavar="PATH", help="write the fit here (JSON, e.g. noise.json)")
+    p.add_argument("--leave-one-out", action="store_true",
+                   help="fit on each robot of the folder in turn and run EKF-SLAM on the others; print the table")
     a = p.parse_args(argv)
+    if a.leave_one_out:
+        print(format_cross_robot(cross_robot(a.path, window=a.window)))
+        return 0
     if a.out is not None:
         out = Path(a.out)
         if out.is_dir() or out.name == "":
@@ -366,6 +371,45 @@ def _main(argv) -> int:
     if a.out is not None:
         print(f"written:    {a.out}")
     return 0
+
+
+CROSS_KEYS = ("markers_mapped", "landmark_rmse_aligned_m", "pose_rmse_aligned_m", "dead_reckoning_rmse_m",
+              "rejected", "nis_mean", "pose_nees_mean")
+
+
+def cross_robot(folder, robots=None, window=None) -> dict:
+    """Fit on each robot in turn, run EKF-SLAM with that fit on every robot: ``{fit: {run: summary keys}}``.
+
+    Shows whether the choice of the fitting robot matters (the diagonal is fitted on itself).
+    """
+    from ekfslam_edu import mrclam_run                 # the run loop sits a layer above: import late
+
+    robots = mrclam.robots_in(folder) if robots is None else list(robots)
+    loaded = {n: mrclam.load_robot(folder, n) for n in robots}
+    out = {}
+    for f in robots:
+        noise = fit_noise(loaded[f], window=window)["recommended"]
+        out[f] = {n: {k: mrclam_run.summarize(mrclam_run.run_mrclam(loaded[n], noise=noise))[k] for k in CROSS_KEYS}
+                  for n in robots}
+    return out
+
+
+def format_cross_robot(table: dict) -> str:
+    """One line per (fit robot, run robot); the medians over the robots not fitted on."""
+    lines = ["fit run  mapped  landmark_al_m  pose_al_m  DR_m  ratio  rejected  NIS   pose_NEES"]
+    for f, runs in table.items():
+        for n, s in runs.items():
+            lines.append(f"{f:3d} {n:3d}  {s['markers_mapped']:6d}  {s['landmark_rmse_aligned_m']:13.3f}  "
+                         f"{s['pose_rmse_aligned_m']:9.3f}  {s['dead_reckoning_rmse_m']:4.2f}  "
+                         f"{s['pose_rmse_aligned_m'] / s['dead_reckoning_rmse_m']:5.2f}  {s['rejected']:8d}  "
+                         f"{s['nis_mean']:4.2f}  {s['pose_nees_mean']:9.1f}")
+        other = [s for n, s in runs.items() if n != f]
+        if other:
+            lines.append(f"{f:3d} others: landmark aligned median "
+                         f"{np.median([s['landmark_rmse_aligned_m'] for s in other]):.3f} worst "
+                         f"{max(s['landmark_rmse_aligned_m'] for s in other):.3f}; pose aligned median "
+                         f"{np.median([s['pose_rmse_aligned_m'] for s in other]):.3f}")
+    return "\n".join(lines)
 
 
 def cli(argv=None) -> int:
