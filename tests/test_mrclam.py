@@ -417,3 +417,13 @@ def test_noise_file_without_calibration_changes_nothing_and_bad_values_are_named
 
 def test_fit_robot_rule_is_the_one_with_most_measurements():
     assert mrclam_fit.choose_fit_robot(mrclam.DEFAULT_DATASET) == 3            # 4348 vs robot 1's 1534
+
+
+@pytest.mark.slow
+def test_cross_robot_table_runs_every_fit_on_every_robot(ds):
+    table = mrclam_fit.cross_robot(ds)
+    assert set(table) == {1, 2} and all(set(runs) == {1, 2} for runs in table.values())
+    own = mrclam_run.summarize(mrclam_run.run_mrclam(mrclam.load_robot(ds, 2),
+                                                     noise=mrclam_fit.fit_noise(mrclam.load_robot(ds, 2))["recommended"]))
+    assert table[2][2]["landmark_rmse_aligned_m"] == own["landmark_rmse_aligned_m"]     # the diagonal is fitted on itself
+    assert "others: landmark aligned median" in mrclam_fit.format_cross_robot(table)
