@@ -15,6 +15,17 @@ which the filter leans on odometry alone. Commanded odometry's errors are correl
 fitted ``k`` grows with the window (:func:`k_versus_window` shows it) — the independent-step model is
 an approximation the window choice makes explicit.
 
+**Systematic errors first** (:func:`fit_command_model`, :func:`fit_bias_model`): a bias is not noise,
+and a σ fitted to biased residuals only widens around the wrong centre. Commands may act late (latency
+``τ``) and short (speed scale ``s``): chosen among none / ``τ`` / ``τ`` + ``s`` by BIC on the odometry
+likelihood below, with ``k`` profiled out. Range and bearing errors may have a bias ``offset + scale·x``
+(the barcodes sit on the surface of tubes whose Vicon position is the centre, so ranges are short by
+about a radius): none / offset / offset + scale by BIC, fitted by maximum likelihood with the noise.
+:meth:`ekfslam_edu.mrclam.MrclamRobot.calibrated` takes them out before the filter; ``k`` and the
+measurement noise below are then fitted on the corrected data. The fitting robot is chosen by a rule
+fixed in advance (:func:`choose_fit_robot`: the most landmark measurements), and
+``fit-noise DIR --leave-one-out`` (:func:`cross_robot`) shows how much the choice matters.
+
 **Measurement noise.** Residuals ``z − h(ξ_Vicon, m_Vicon)`` of every landmark measurement. For range
 and bearing separately, ``σ = max(k x, σ_min)`` (eq. 10 with its floor, ``x = r`` or ``|φ|``) is fitted
 by maximum likelihood, and so is the constant model ``σ = σ_min``; outliers (``|e| > 4σ``, iterated)

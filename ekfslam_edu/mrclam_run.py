@@ -8,10 +8,13 @@ How the run is set up, and why:
 - The filter starts at the **Vicon pose at the start of the span** (the first time where both
   odometry and Vicon exist) with zero covariance, so its map frame is the Vicon frame up to the drift
   the filter makes later. Dead reckoning starts there too.
-- It consumes :meth:`MrclamRobot.events` in order: each step predicts with the commanded wheel
-  displacements (eq. 1, 5-8); each measurement of a landmark subject updates (eq. 14-15) or
+- It consumes the events of the robot **with the noise file's systematic errors taken out**
+  (:func:`calibrate`: command latency and speed scale, range and bearing bias — part of the motion and
+  sensor model, fitted with the noise) in order: each step predicts with the wheel displacements of
+  the corrected commands (eq. 1, 5-8); each measurement of a landmark subject updates (eq. 14-15) or
   augments (eq. 17-20) the state, with the noise of ``data/mrclam6/noise.json`` by default (fitted by
-  :mod:`ekfslam_edu.mrclam_fit` on one robot) and its χ² gate.
+  :mod:`ekfslam_edu.mrclam_fit` on one robot) and its χ² gate. Dead reckoning runs on the same
+  corrected commands (so the SLAM / dead-reckoning ratio credits the filter, not the calibration).
 - Compared with Vicon **as estimated** (no alignment) and **aligned**: the map frame's gauge is free,
   so ``*_aligned_m`` numbers first apply one least-squares rigid 2-D transform
   (:func:`metrics.rigid_alignment_2d`): the one that best maps the estimated landmarks onto the true
