@@ -41,6 +41,12 @@ Robustness where the sensor is ambiguous (close landmarks, e.g. MR.CLAM's tube c
 - Table 10.2's α: no new landmark inside the gate of an existing one (rejected instead);
 - optionally, mutual exclusion in a frame (``JCBB(crowd_rule=True)``).
 
+Limits (measured, see the chapter): these rules turn a wrong pairing into a rejection only when the
+rival landmark is in the map and inside the gate. When the filter's pose has drifted by more than the
+gap between two landmarks and is overconfident about it (MR.CLAM: heading errors of 7-25° with known
+ids, pose NEES far above 3), the right landmark falls outside the gate and its neighbour inside, with
+no rival; no test within a frame sees that, and on MR.CLAM the id-free rules stay far from known ids.
+
 :class:`AssociationLog` scores an associator against ground-truth ids (precision, recall, spurious
 and missed landmarks, map error); :func:`inject_misread_ids` makes wrong ids for the gate experiment.
 """
@@ -67,9 +73,11 @@ REJECT = "reject"
 CHOICES = ("known", "nn", "jcbb")
 
 #: JCBB's default likelihood ratio a pairing must beat every jointly compatible rival by: 100:1, the
-#: "decisive" step of Jeffreys' evidence scale. Chosen on the room run (no change: 99.93 % precision)
-#: and MR.CLAM Dataset 6 robot 3 only (precision 63 → 79 %, spurious landmarks 19 → 4, aligned map
-#: RMSE 6.6 → 0.88× known's; ``inf``, strict unique compatibility, gave 78 % and 1.0×).
+#: "decisive" step of Jeffreys' evidence scale (not tuned: the room run and MR.CLAM Dataset 6 robot 3,
+#: the only runs it was checked on, served to verify it). Room: unchanged, 99.93 % precision, 24/24.
+#: Robot 3 (noise.json with the fitted biases and command latency): precision 56 → 73 %, spurious
+#: landmarks 25 → 11; ``inf`` (strict unique compatibility) gave 81 % and 12, λ = 10 80 % and 13. The
+#: MR.CLAM map stays ≈ 11× known's aligned RMSE either way: see the module docstring's limits.
 DEFAULT_AMBIGUITY_RATIO = 100.0
 
 
@@ -569,9 +577,9 @@ class NearestNeighbour(_GeometricAssociation):
     ambiguity_ratio : float or None
         ≥ 1: refuse a pairing when a second landmark inside the gate is less than this many times less
         likely (:meth:`_ambiguous`; ``inf``: strict unique compatibility). Default ``None`` (off): on
-        MR.CLAM robot 3 the individual gates overlap so often that the test left 11 % of the
-        observations used, the pose drifted and precision stayed at 53 % (JCBB's joint test, which
-        knows the pose correlation, is where it pays).
+        MR.CLAM robot 3 the individual gates overlap so often that with λ = 100 only 13 % of the
+        observations were used, the pose drifted and precision fell from 64 to 41 % (JCBB's joint
+        test, which knows the pose correlation, is where it pays).
     """
 
     name = "nn"
@@ -673,8 +681,8 @@ class JCBB(_GeometricAssociation):
         default :data:`DEFAULT_AMBIGUITY_RATIO`; ``inf``: any jointly compatible rival; ``None``: off).
     crowd_rule : bool
         Mutual exclusion (:meth:`_crowded`): an unpaired observation whose gated landmarks are all taken
-        in its frame founds a new landmark (default off: on robot 3 of MR.CLAM it raised precision
-        by 1 % but the aligned map error 5×).
+        in its frame founds a new landmark (default off: on MR.CLAM robot 3 it raised precision from
+        73 to 81 % but the spurious landmarks from 11 to 13 and the pose RMSE from 0.8 to 1.2 m).
     """
 
     name = "jcbb"
