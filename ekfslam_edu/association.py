@@ -43,8 +43,8 @@ Robustness where the sensor is ambiguous (close landmarks, e.g. MR.CLAM's tube c
 
 Limits (measured, see the chapter): these rules turn a wrong pairing into a rejection only when the
 rival landmark is in the map and inside the gate. When the filter's pose has drifted by more than the
-gap between two landmarks and is overconfident about it (MR.CLAM: heading errors of 7-25° with known
-ids, pose NEES far above 3), the right landmark falls outside the gate and its neighbour inside, with
+gap between two landmarks and is overconfident about it (MR.CLAM: heading RMSE 7-28° with known
+ids on robots 1-5, pose NEES 15-580 instead of 3), the right landmark falls outside the gate and its neighbour inside, with
 no rival; no test within a frame sees that, and on MR.CLAM the id-free rules stay far from known ids.
 
 :class:`AssociationLog` scores an associator against ground-truth ids (precision, recall, spurious
