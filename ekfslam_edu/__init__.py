@@ -10,7 +10,9 @@ The modules follow the course:
 - :mod:`ekfslam_edu.numerics`    its kernels: 2x2 Cholesky and solves, symmetric rank-2 downdate, Joseph form
 - :mod:`ekfslam_edu.results`     :class:`UpdateResult`, what one update did (both filters return it)
 - :mod:`ekfslam_edu.textbook`    the literal full-matrix filter (teaching and test oracle)
-- :mod:`ekfslam_edu.association` data association without (or with wrong) ids: known, nearest neighbour, JCBB, provisional landmarks, scoring against true ids
+- :mod:`ekfslam_edu.compatibility` individual and joint compatibility of observations with the map (Mahalanobis gate, joint NIS)
+- :mod:`ekfslam_edu.landmark_quality` provisional landmarks: confirmed by re-observation or removed
+- :mod:`ekfslam_edu.association` data association without (or with wrong) ids: known, nearest neighbour, JCBB
 - :mod:`ekfslam_edu.metrics`     RMSE, NEES, NIS, chi-square bounds (SciPy) and the consistency horizon
 - :mod:`ekfslam_edu.camera`      camera model (K, distortion, mount T_rc), projection, the Observation type
 - :mod:`ekfslam_edu.aruco`       ArUco detection, edge-line corner refinement, PnP → (r, φ)
@@ -23,6 +25,7 @@ The modules follow the course:
 - :mod:`ekfslam_edu.mrclam_run`  EKF-SLAM on an MR.CLAM robot (``run DIR --robot N``), summary vs Vicon
 - :mod:`ekfslam_edu.pipeline`    frames → ArUco → EKF-SLAM (``python -m ekfslam_edu run``)
 - :mod:`ekfslam_edu.monte_carlo` NEES/NIS consistency over Monte Carlo runs
+- :mod:`ekfslam_edu.association_eval` association scored against the true ids; notebook 09's experiments
 - :mod:`ekfslam_edu.bench`       textbook vs efficient filter timing
 - :mod:`ekfslam_edu.plotting`, :mod:`ekfslam_edu.widgets`, :mod:`ekfslam_edu.exercises`  for the notebooks
 

@@ -48,6 +48,21 @@ def positive_scalar(value, name: str) -> float:
     return out
 
 
+def open_probability(value, name: str) -> float:
+    """A probability strictly inside (0, 1): a χ² gate at 0 or 1 would accept nothing or everything."""
+    out = finite_scalar(value, name)
+    if not 0.0 < out < 1.0:
+        raise ValueError(f"{name} must lie in (0, 1), got {out}")
+    return out
+
+
+def positive_int(value, name: str) -> int:
+    """An integer ≥ 1 (not a bool, not a float that happens to be whole)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
 def boolean(value, name: str) -> bool:
     """A flag must be a real ``bool`` (``joseph='no'`` would otherwise be truthy)."""
     if not isinstance(value, (bool, np.bool_)):

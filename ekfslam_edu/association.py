@@ -25,13 +25,10 @@ The rules:
   largest set of pairings of one frame's observations that is *jointly* compatible, i.e. whose stacked
   innovation passes a χ²(2k) test with the full joint covariance (cross terms through the shared
   robot pose included); individual compatibility (the χ²(2) gate) pre-selects the candidates.
-- :class:`LandmarkQuality` — the textbook's landmark existence test (10.3.3, "provisional landmark
-  list"): a new landmark is provisional until it has been seen in ``min_observations`` frames; one not
-  confirmed within ``window`` frames of its creation is removed from the state
-  (:meth:`EKFSLAM.remove_landmark`), so one bad observation does not leave a spurious landmark.
-- :class:`TentativeLandmarks` — the same counter rule with the provisional landmarks kept *out* of the
-  state (a tentative list in world coordinates): a tentative landmark corrects neither the pose nor the
-  map until it is confirmed.
+
+Every rule takes a landmark-existence rule (:mod:`ekfslam_edu.landmark_quality`: provisional landmarks
+confirmed by re-observation or removed) and decides with the compatibility tests of
+:mod:`ekfslam_edu.compatibility` (Mahalanobis gate, joint NIS, likelihoods).
 
 Robustness where the sensor is ambiguous (close landmarks, e.g. MR.CLAM's tube clusters):
 
@@ -47,23 +44,22 @@ gap between two landmarks and is overconfident about it (MR.CLAM: heading RMSE 7
 ids on robots 1-5, pose NEES 15-580 instead of 3), the right landmark falls outside the gate and its neighbour inside, with
 no rival; no test within a frame sees that, and on MR.CLAM the id-free rules stay far from known ids.
 
-:class:`AssociationLog` scores an associator against ground-truth ids (precision, recall, spurious
-and missed landmarks, map error); :func:`inject_misread_ids` makes wrong ids for the gate experiment.
+Scoring an associator against ground-truth ids, and the experiments of notebook 09, are in
+:mod:`ekfslam_edu.association_eval`.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from ekfslam_edu import metrics
-from ekfslam_edu._validate import finite_scalar, nonnegative_scalar
-from ekfslam_edu.geometry import wrap_angle
-from ekfslam_edu.slam import EKFSLAM
+from ekfslam_edu._validate import nonnegative_scalar, open_probability
+from ekfslam_edu.compatibility import MapPrediction, chi2_threshold, mahalanobis2, observation_arrays
+from ekfslam_edu.landmark_quality import LandmarkQuality, TentativeLandmarks
 
 #: Decision: the observation starts a new landmark.
 NEW = "new"
@@ -100,13 +96,6 @@ class Outcome:
 
 
 # ------------------------------------------------------------------ parameter checks
-def _probability(p, name: str) -> float:
-    p = finite_scalar(p, name)
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"{name} must lie in (0, 1), got {p}")
-    return p
-
-
 def _ratio(v, name: str):
     """``None`` (test off) or a likelihood ratio ≥ 1 (``inf``: any second compatible landmark refuses)."""
     if v is None:
@@ -114,27 +103,6 @@ def _ratio(v, name: str):
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or math.isnan(v) or v < 1.0:
         raise ValueError(f"{name} must be None or a number >= 1, got {v!r}")
     return float(v)
-
-
-def _positive_int(v, name: str) -> int:
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or v < 1:
-        raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    return int(v)
-
-
-def chi2_threshold(probability: float, dof: int) -> float:
-    """The χ²(``dof``) quantile at ``probability``: a correct innovation stays below it that often."""
-    return metrics.chi2_ppf(probability, dof)      # scipy's χ² quantile, without importing scipy.stats
-
-
-def mahalanobis2(z, z_hat, S) -> float:
-    """``d² = νᵀ S⁻¹ ν`` with ``ν = z − ẑ``, its bearing wrapped to (−π, π] (eq. 15's innovation).
-
-    χ²(2)-distributed when ``z`` really is an observation of the landmark predicted as ``(ẑ, S)``.
-    """
-    nu = np.asarray(z, dtype=float) - np.asarray(z_hat, dtype=float)
-    nu[1] = wrap_angle(nu[1])
-    return float(nu @ np.linalg.solve(np.asarray(S, dtype=float), nu))
 
 
 def decide(d2_row, match_gate: float, alpha: float):
@@ -150,248 +118,6 @@ def decide(d2_row, match_gate: float, alpha: float):
     if d2_row[j] <= match_gate:
         return j
     return NEW if d2_row[j] > alpha else REJECT
-
-
-# ------------------------------------------------------------------ predicted observations of the whole map
-@dataclass(frozen=True)
-class MapPrediction:
-    """Every mapped landmark's predicted observation and the joint covariance of all of them.
-
-    ``z_hat[j]`` = ``h(ξ, m_j)`` (eq. 12, 16); ``HPH`` = ``H Σ Hᵀ`` for the stacked Jacobian
-    ``H = [H_1; …; H_N]`` with ``H_j = H_ν,j F_j`` (eq. 13-14), a ``2N x 2N`` matrix whose off-diagonal
-    blocks are the correlations between predictions through the shared robot pose and map. The joint
-    innovation covariance of a hypothesis pairing observations ``i`` with landmarks ``j_i`` is the
-    sub-block of ``HPH`` for ``j_1 … j_k`` plus ``blockdiag(Q_i)``.
-    """
-
-    ids: list
-    z_hat: np.ndarray     # (N, 2)
-    HPH: np.ndarray       # (2N, 2N)
-
-    @classmethod
-    def of(cls, slam) -> MapPrediction:
-        ids = slam.landmark_ids
-        mu, P = slam.mean, slam.cov
-        n, N = mu.size, len(ids)
-        H = np.zeros((2 * N, n))
-        z_hat = np.empty((N, 2))
-        x, y, th = mu[:3]
-        for j, mid in enumerate(ids):
-            i = slam.index(mid)
-            dx, dy = mu[i] - x, mu[i + 1] - y
-            q = dx * dx + dy * dy
-            r = math.sqrt(q)
-            z_hat[j] = r, wrap_angle(math.atan2(dy, dx) - th)
-            rows = H[2 * j:2 * j + 2]
-            rows[:, :3] = [[-dx / r, -dy / r, 0.0], [dy / q, -dx / q, -1.0]]       # eq. 13, robot block
-            rows[:, i:i + 2] = [[dx / r, dy / r], [-dy / q, dx / q]]              # eq. 13, landmark block
-        HPH = H @ P @ H.T
-        return cls(ids, z_hat, 0.5 * (HPH + HPH.T))
-
-    def innovations(self, z: np.ndarray) -> np.ndarray:
-        """``ν_ij = z_i - ẑ_j`` for observations ``z`` (M, 2): shape (M, N, 2), bearings wrapped."""
-        nu = z[:, None, :] - self.z_hat[None, :, :]
-        nu[..., 1] = wrap_angle(nu[..., 1])
-        return nu
-
-    def mahalanobis(self, z: np.ndarray, Q: np.ndarray) -> np.ndarray:
-        """Individual ``d²_ij = ν_ijᵀ S_ij⁻¹ ν_ij`` with ``S_ij = H_j Σ H_jᵀ + Q_i``: shape (M, N)."""
-        N = len(self.ids)
-        if N == 0:
-            return np.empty((z.shape[0], 0))
-        blocks = np.stack([self.HPH[2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(N)])   # (N, 2, 2)
-        S = blocks[None, :, :, :] + Q[:, None, :, :]                                       # (M, N, 2, 2)
-        nu = self.innovations(z)
-        return np.einsum("mni,mnij,mnj->mn", nu, np.linalg.inv(S), nu)
-
-    def log_likelihoods(self, z: np.ndarray, Q: np.ndarray) -> np.ndarray:
-        """``ℓ_ij = −½ (d²_ij + ln det S_ij)`` (the Gaussian log-likelihood up to a shared constant): (M, N).
-
-        What the likelihood-ratio ambiguity test compares; ``d²`` alone would ignore that a landmark
-        with a wide ``S`` explains any observation poorly (Blackman & Popoli 1999, 6.2).
-        """
-        N = len(self.ids)
-        if N == 0:
-            return np.empty((z.shape[0], 0))
-        blocks = np.stack([self.HPH[2 * j:2 * j + 2, 2 * j:2 * j + 2] for j in range(N)])
-        S = blocks[None, :, :, :] + Q[:, None, :, :]
-        nu = self.innovations(z)
-        d2 = np.einsum("mni,mnij,mnj->mn", nu, np.linalg.inv(S), nu)
-        return -0.5 * (d2 + np.log(np.linalg.det(S)))
-
-    def joint_log_likelihood(self, pairs, z: np.ndarray, Q: np.ndarray):
-        """``(D², ℓ)`` of a hypothesis: its joint NIS and ``ℓ = −½ (D² + ln det S)`` with the joint ``S``."""
-        k = len(pairs)
-        if k == 0:
-            return 0.0, 0.0
-        idx = np.array([[2 * j, 2 * j + 1] for _, j in pairs]).reshape(-1)
-        S = self.HPH[np.ix_(idx, idx)].copy()
-        nu = np.empty(2 * k)
-        for a, (i, j) in enumerate(pairs):
-            S[2 * a:2 * a + 2, 2 * a:2 * a + 2] += Q[i]
-            d = z[i] - self.z_hat[j]
-            nu[2 * a:2 * a + 2] = d[0], wrap_angle(d[1])
-        L = np.linalg.cholesky(S)
-        w = np.linalg.solve(L, nu)
-        D2 = float(w @ w)
-        return D2, -0.5 * (D2 + 2.0 * float(np.sum(np.log(np.diag(L)))))
-
-    def joint_nis(self, pairs, z: np.ndarray, Q: np.ndarray) -> float:
-        """Joint ``D² = νᵀ S⁻¹ ν`` of the stacked innovation of ``pairs`` [(obs i, landmark slot j)].
-
-        ``S`` is the full joint covariance (cross terms included), so D² follows χ²(2k) when every
-        pairing is right (Neira & Tardós 2001, eq. 9-10).
-        """
-        k = len(pairs)
-        if k == 0:
-            return 0.0
-        idx = np.array([[2 * j, 2 * j + 1] for _, j in pairs]).reshape(-1)
-        S = self.HPH[np.ix_(idx, idx)].copy()
-        nu = np.empty(2 * k)
-        for a, (i, j) in enumerate(pairs):
-            S[2 * a:2 * a + 2, 2 * a:2 * a + 2] += Q[i]
-            d = z[i] - self.z_hat[j]
-            nu[2 * a:2 * a + 2] = d[0], wrap_angle(d[1])
-        L = np.linalg.cholesky(S)
-        w = np.linalg.solve(L, nu)
-        return float(w @ w)
-
-
-def _observation_arrays(slam, observations):
-    """``z`` (M, 2) and the filter's noise ``Q_i`` at each observation (M, 2, 2) — what ``update`` uses."""
-    z = np.array([[float(o[1]), wrap_angle(float(o[2]))] for o in observations], dtype=float).reshape(-1, 2)
-    Q = np.array([slam.noise(r, phi) for r, phi in z]).reshape(-1, 2, 2)
-    return z, Q
-
-
-# ------------------------------------------------------------------ the landmark-quality rule
-class LandmarkQuality:
-    """Provisional landmarks (Probabilistic Robotics 10.3.3): confirm by re-observation or remove.
-
-    A landmark created by the associator is provisional. It is confirmed once it has been observed
-    in ``min_observations`` frames (its creation counts as one); if ``window`` frames pass since its
-    creation without that, :meth:`after_frame` removes it from the filter's state. Frames are the
-    calls of :meth:`Association.process` (every camera frame of the room run, every measurement time
-    of MR.CLAM).
-
-    Parameters
-    ----------
-    window : int
-        Frames a provisional landmark has to be confirmed (≥ 1).
-    min_observations : int
-        Frames with an observation of the landmark needed to confirm it (≥ 1; 1 confirms at once).
-    """
-
-    def __init__(self, window: int = 20, min_observations: int = 3):
-        self.window = _positive_int(window, "window")
-        self.min_observations = _positive_int(min_observations, "min_observations")
-        self.reset()
-
-    def reset(self) -> None:
-        self._created: dict[int, int] = {}     # provisional landmark id -> frame of its creation
-        self._seen: dict[int, int] = {}        # provisional landmark id -> frames it was observed in
-        self.removed: list[int] = []
-
-    def created(self, landmark_id: int, frame: int) -> None:
-        self._created[landmark_id] = frame
-        self._seen[landmark_id] = 1
-
-    def observed(self, landmark_id: int) -> None:
-        if landmark_id in self._seen:
-            self._seen[landmark_id] += 1
-
-    @property
-    def provisional(self) -> list[int]:
-        return list(self._created)
-
-    def after_frame(self, slam, frame: int) -> list[int]:
-        """Confirm or remove provisional landmarks; return the ids removed in this frame."""
-        gone = []
-        for lid in list(self._created):
-            if self._seen[lid] >= self.min_observations:
-                del self._created[lid], self._seen[lid]          # confirmed: a normal landmark from now on
-            elif frame - self._created[lid] >= self.window:
-                del self._created[lid], self._seen[lid]
-                if lid in slam.landmark_ids:
-                    slam.remove_landmark(lid)
-                gone.append(lid)
-        self.removed.extend(gone)
-        return gone
-
-
-class TentativeLandmarks(LandmarkQuality):
-    """Conservative initialisation: a new landmark waits on a tentative list, outside the filter's state.
-
-    The textbook's provisional list (Probabilistic Robotics 10.3.3) with its counter rule, kept out of
-    the EKF (as in Dissanayake et al., IEEE T-RA 17(3), 2001, VI.B, and Leonard & Durrant-Whyte's
-    track initiation): an observation that the associator calls :data:`NEW` becomes a tentative point
-    ``m = g(ξ, z)`` with ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` (eq. 17-20). A later :data:`NEW`
-    observation whose world point is inside the χ²(2) gate of exactly one tentative point counts as a
-    re-observation of it; at ``min_observations`` frames (its creation counts as one) the landmark is
-    confirmed and enters the state from that observation (eq. 17-20). Until then it has no state, so it
-    neither corrects the robot pose nor the map; a wrong one costs nothing. One compatible with two
-    tentative points is refused (ambiguous); points not confirmed within ``window`` frames are dropped.
-
-    Parameters
-    ----------
-    window, min_observations
-        As for :class:`LandmarkQuality`.
-    gate_probability : float
-        In (0, 1): the χ²(2) gate between an observation's world point and a tentative point.
-    """
-
-    def __init__(self, window: int = 20, min_observations: int = 3, gate_probability: float = 0.99):
-        self.gate = chi2_threshold(_probability(gate_probability, "gate_probability"), 2)
-        super().__init__(window, min_observations)
-
-    def reset(self) -> None:
-        super().reset()
-        self.candidates: list[dict] = []      # {"m", "P", "created", "seen", "last"}
-        self.dropped = 0                      # tentative points never confirmed
-
-    def world_point(self, slam, r: float, phi: float):
-        """``(m, Σ_m)`` of an observation from the current pose (eq. 17-20; the pose's own uncertainty included)."""
-        from ekfslam_edu.measurement import inverse_observe
-        m, G_p, G_z = inverse_observe(slam.pose, r, phi)
-        P = G_p @ slam.pose_cov @ G_p.T + G_z @ slam.noise(r, phi) @ G_z.T
-        return np.asarray(m, dtype=float), 0.5 * (P + P.T)
-
-    def propose(self, slam, r: float, phi: float, frame: int) -> str:
-        """A :data:`NEW` observation: ``"confirm"`` (create the landmark now), ``"tentative"`` (kept on
-        the list) or ``"ambiguous"`` (two tentative points could have made it; not used)."""
-        m, P = self.world_point(slam, r, phi)
-        hits = []
-        for c in self.candidates:
-            d = m - c["m"]
-            if float(d @ np.linalg.solve(P + c["P"], d)) <= self.gate:
-                hits.append(c)
-        if len(hits) >= 2:
-            return "ambiguous"
-        if not hits:
-            self.candidates.append({"m": m, "P": P, "created": frame, "seen": 1, "last": frame, "n": 1})
-            return "tentative"
-        c = hits[0]
-        c["n"] += 1
-        c["m"] = c["m"] + (m - c["m"]) / c["n"]     # running mean of the world points; Σ: the latest one's
-        c["P"] = P
-        if c["last"] != frame:
-            c["seen"] += 1
-            c["last"] = frame
-        if c["seen"] >= self.min_observations:
-            self.candidates = [o for o in self.candidates if o is not c]
-            return "confirm"
-        return "tentative"
-
-    @property
-    def provisional(self) -> list[int]:
-        return []                              # nothing provisional is ever in the state
-
-    def after_frame(self, slam, frame: int) -> list[int]:
-        """The counter rule: tentative points not confirmed within ``window`` frames are dropped."""
-        keep = [c for c in self.candidates if frame - c["created"] < self.window]
-        self.dropped += len(self.candidates) - len(keep)
-        self.candidates = keep
-        return []
 
 
 # ------------------------------------------------------------------ the interface
@@ -441,15 +167,7 @@ class Association:
 
         (The textbook keeps them on a provisional list, not in the map; see :class:`LandmarkQuality`.)
         """
-        if self.quality is None:
-            return []
-        gone = [lid for lid in self.quality.provisional if lid in slam.landmark_ids]
-        for lid in gone:
-            slam.remove_landmark(lid)
-        self.quality._created.clear()
-        self.quality._seen.clear()
-        self.quality.removed.extend(gone)
-        return gone
+        return [] if self.quality is None else self.quality.finish(slam)
 
     def process(self, slam, observations) -> list[Outcome]:
         """Associate one frame's observations, update the filter, apply the quality rule."""
@@ -505,7 +223,7 @@ class KnownAssociation(Association):
 
     def __init__(self, gate_probability=None, quality=None):
         self.gate = None if gate_probability is None else chi2_threshold(
-            _probability(gate_probability, "gate_probability"), 2)
+            open_probability(gate_probability, "gate_probability"), 2)
         super().__init__(quality)
 
     def associate(self, slam, observations) -> list[Decision]:
@@ -527,7 +245,7 @@ class _GeometricAssociation(Association):
 
     def __init__(self, gate_probability=0.99, alpha=None, quality="default", first_new_id=0,
                  ambiguity_ratio=None):
-        self.gate_probability = _probability(gate_probability, "gate_probability")
+        self.gate_probability = open_probability(gate_probability, "gate_probability")
         # the likelihood-ratio test against a second compatible landmark (None or inf: off)
         self.ambiguity_ratio = _ratio(ambiguity_ratio, "ambiguity_ratio")
         self.log_ratio = math.inf if self.ambiguity_ratio is None else math.log(self.ambiguity_ratio)
@@ -585,7 +303,7 @@ class NearestNeighbour(_GeometricAssociation):
     name = "nn"
 
     def associate(self, slam, observations) -> list[Decision]:
-        z, Q = _observation_arrays(slam, observations)
+        z, Q = observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
         d2 = pred.mahalanobis(z, Q)
         ll = pred.log_likelihoods(z, Q) if self.ambiguity_ratio is not None else None
@@ -693,12 +411,12 @@ class JCBB(_GeometricAssociation):
         if not isinstance(crowd_rule, (bool, np.bool_)):
             raise TypeError(f"crowd_rule must be a bool, got {type(crowd_rule).__name__}")
         self.crowd_rule = bool(crowd_rule)
-        self.joint_probability = self.gate_probability if joint_probability is None else _probability(
+        self.joint_probability = self.gate_probability if joint_probability is None else open_probability(
             joint_probability, "joint_probability")
         self.last_nodes = 0
 
     def associate(self, slam, observations) -> list[Decision]:
-        z, Q = _observation_arrays(slam, observations)
+        z, Q = observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
         pairing, _, d2, self.last_nodes = jcbb(pred, z, Q, self.match_gate, self.joint_probability)
         refused = self._ambiguous_in_hypothesis(pred, z, Q, d2, pairing)
@@ -774,370 +492,3 @@ def make_association(name: str, gate_probability=None, alpha=None, window=None, 
     if gate_probability is not None:
         kw["gate_probability"] = gate_probability
     return (NearestNeighbour if name == "nn" else JCBB)(**kw)
-
-
-# ------------------------------------------------------------------ scoring against ground-truth ids
-@dataclass
-class AssociationLog:
-    """Bookkeeping that scores an associator against the true ids, frame by frame.
-
-    Each estimated landmark is labelled with the true id of the observation that created it. An
-    observation's decision is *correct* when
-
-    - it was paired with a landmark whose label is the observation's true id, or
-    - it founded a new landmark and no landmark in the map at that moment carried its true id.
-
-    Rejections are neither. **Precision** = correct / (paired + new), the share of the decisions that
-    were used and right; **recall** = correct / all observations, the share of the observations that
-    ended up where they belong. Use it as ``log.record(slam, assoc.process(slam, obs), true_ids)``.
-    """
-
-    labels: dict = field(default_factory=dict)     # landmark id -> true id of the creating observation
-    n_observations: int = 0
-    n_correct: int = 0
-    n_used: int = 0
-    n_rejected: int = 0
-    n_wrong_pairings: int = 0
-    n_wrong_new: int = 0
-    observed_true_ids: set = field(default_factory=set)
-    hits: dict = field(default_factory=dict)      # landmark id -> observations associated with it (creation included)
-    wrong_pairs: list = field(default_factory=list)   # (true id of the observation, label of the landmark it went to)
-
-    def record(self, slam, outcomes, true_ids, mapped_before) -> None:
-        """Score one frame. ``mapped_before``: the map's landmark ids before the frame's updates."""
-        present = {self.labels[m] for m in mapped_before if m in self.labels}
-        for o, t in zip(outcomes, true_ids, strict=True):
-            t = int(t)
-            self.n_observations += 1
-            self.observed_true_ids.add(t)
-            if o.landmark_id is None:
-                self.n_rejected += 1
-                continue
-            self.n_used += 1
-            created = o.result is not None and o.result.new_landmark
-            if created:
-                ok = t not in present
-                self.labels[o.landmark_id] = t
-                present.add(t)
-                self.n_wrong_new += not ok
-            else:
-                if o.result is not None and not o.result.accepted:        # the filter's own gate said no
-                    self.n_used -= 1
-                    self.n_rejected += 1
-                    continue
-                ok = self.labels.get(o.landmark_id) == t
-                self.n_wrong_pairings += not ok
-                if not ok:
-                    self.wrong_pairs.append((t, self.labels.get(o.landmark_id)))
-            self.hits[o.landmark_id] = self.hits.get(o.landmark_id, 0) + 1
-            self.n_correct += ok
-
-    def summary(self, slam, true_markers: dict, near: float = 0.35) -> dict:
-        """Precision, recall, spurious and missed landmarks, landmark RMSE at the end of the run.
-
-        ``wrong_pairings_near`` counts the wrong pairings whose landmark's label is a true marker within
-        ``near`` metres of the observation's true marker (confusion inside a cluster of close markers).
-
-        Each true marker is represented by the estimated landmark with its label that was observed
-        most often; every other landmark in the final map (a second copy, or one whose label is not a
-        true marker) is *spurious*. A *missed* landmark is a true marker that was observed during the
-        run but has no representative at the end. The landmark RMSE is over the representatives.
-        """
-        final = slam.landmarks
-        rep = {}
-        for lid in final:
-            t = self.labels.get(lid)
-            if t in true_markers and (t not in rep or self.hits.get(lid, 0) > self.hits.get(rep[t], 0)):
-                rep[t] = lid
-        err = np.array([final[rep[t]] - np.asarray(true_markers[t], dtype=float) for t in sorted(rep)]).reshape(-1, 2)
-        observed = self.observed_true_ids & set(true_markers)
-        near_wrong = sum(1 for t, lab in self.wrong_pairs if t in true_markers and lab in true_markers
-                         and np.hypot(*(np.asarray(true_markers[t], float) - np.asarray(true_markers[lab], float))) <= near)
-        return {
-            "association_precision": self.n_correct / self.n_used if self.n_used else float("nan"),
-            "association_recall": self.n_correct / self.n_observations if self.n_observations else float("nan"),
-            "n_observations": self.n_observations,
-            "n_rejected": self.n_rejected,
-            "n_wrong_pairings": self.n_wrong_pairings,
-            "wrong_pairings_near": near_wrong,
-            "n_wrong_new": self.n_wrong_new,
-            "landmarks_mapped": len(rep),
-            "landmarks_observed": len(observed),
-            "spurious_landmarks": len(final) - len(rep),
-            "missed_landmarks": len(observed - set(rep)),
-            "landmark_rmse": float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) if rep else float("nan"),
-            "representatives": {int(t): int(rep[t]) for t in sorted(rep)},
-        }
-
-
-def inject_misread_ids(observations, fraction: float, valid_ids, seed: int = 0):
-    """Copy ``observations`` with a seeded ``fraction`` of ids replaced by a random *other* valid id.
-
-    Returns ``(misread, true_ids, flipped)``: the observations with the (possibly wrong) ids, the true
-    id of each, and a boolean mask of the ones changed.
-    """
-    fraction = finite_scalar(fraction, "fraction")
-    if not 0.0 <= fraction <= 1.0:
-        raise ValueError(f"fraction must lie in [0, 1], got {fraction}")
-    valid = sorted(int(v) for v in valid_ids)
-    if len(valid) < 2:
-        raise ValueError("valid_ids must hold at least two ids (a misread needs another id to become)")
-    rng = np.random.default_rng(seed)
-    obs = list(observations)
-    flipped = rng.random(len(obs)) < fraction
-    out, true_ids = [], []
-    for o, f in zip(obs, flipped, strict=True):
-        mid = int(o[0])
-        true_ids.append(mid)
-        if f:
-            others = [v for v in valid if v != mid]
-            mid = others[int(rng.integers(len(others)))]
-        out.append(type(o)(mid, *o[1:]) if hasattr(o, "_fields") else (mid, *o[1:]))
-    return out, true_ids, flipped
-
-
-# ------------------------------------------------------------------ replaying a recorded run
-PREDICT, FRAME, POSE = "predict", "frame", "pose"
-
-
-def room_events(run, observations_for_frame=None, true_ids_for_frame=None):
-    """The events of a recorded room run (a :class:`ekfslam_edu.datasets.Run`), synchronised as
-    :func:`ekfslam_edu.pipeline.run_slam` does: each encoder sample → predict, then every frame taken
-    before the next sample → its observations, then the pose is recorded.
-
-    ``observations_for_frame(k)`` replaces ``run.observations.for_frame`` (e.g. with misread ids);
-    ``true_ids_for_frame(k)`` gives the ground-truth ids (default: the ids of ``run.observations``).
-    """
-    get_obs = observations_for_frame or run.observations.for_frame
-    get_true = true_ids_for_frame or (lambda k: [o.marker_id for o in run.observations.for_frame(k)])
-    ds_l, ds_r = run.wheel_displacements()
-    enc_t = np.asarray(run.encoder_t, dtype=float)
-    frame_t = np.asarray(run.frame_t, dtype=float)
-    k = 0
-    for i in range(enc_t.size):
-        if i > 0:
-            yield PREDICT, ds_l[i - 1], ds_r[i - 1]
-        t_next = enc_t[i + 1] if i + 1 < enc_t.size else math.inf
-        while k < frame_t.size and frame_t[k] < t_next - 1e-9:
-            yield FRAME, get_obs(k), get_true(k)
-            k += 1
-        yield POSE,
-
-
-@dataclass
-class Replay:
-    """What :func:`replay` produced: the filter at the end, the recorded poses and the scoring log."""
-
-    slam: object
-    poses: np.ndarray
-    log: AssociationLog
-    nodes: list = field(default_factory=list)      # JCBB hypotheses examined per frame with observations
-    frame_cost: list = field(default_factory=list)  # (observations, JCBB hypotheses or 0, seconds) per frame with observations
-
-
-def replay(slam, association: Association, events) -> Replay:
-    """Run ``slam`` with ``association`` over ``events`` (``(PREDICT, ds_l, ds_r)``,
-    ``(FRAME, observations, true_ids)``, ``(POSE,)``), scoring every frame against the true ids."""
-    import time
-
-    association.reset()
-    log = AssociationLog()
-    poses, nodes, cost = [], [], []
-    for ev in events:
-        kind = ev[0]
-        if kind == PREDICT:
-            slam.predict(ev[1], ev[2])
-        elif kind == FRAME:
-            obs, true_ids = ev[1], ev[2]
-            before = slam.landmark_ids
-            t0 = time.perf_counter()
-            outcomes = association.process(slam, obs)
-            if obs:
-                seconds = time.perf_counter() - t0
-                n_nodes = association.last_nodes if isinstance(association, JCBB) else 0
-                cost.append((len(obs), n_nodes, seconds))
-                if isinstance(association, JCBB):
-                    nodes.append(n_nodes)
-            log.record(slam, outcomes, true_ids, before)
-        elif kind == POSE:
-            poses.append(slam.pose)
-        else:
-            raise ValueError(f"events: unknown event kind {kind!r}")
-    association.finish(slam)
-    return Replay(slam, np.array(poses).reshape(-1, 3), log, nodes, cost)
-
-
-def stream_events(stream, subjects=None):
-    """The events of an MR.CLAM robot's :class:`ekfslam_edu.mrclam.EventStream`: step ``j`` predicts,
-    the measurements at one grid time form one frame (``subjects`` replaces the ids handed to the
-    associator, e.g. misread ones; the true ids are always ``stream.obs_subject``), the pose is recorded
-    after every grid time (``len(stream.t)`` poses, like :func:`ekfslam_edu.mrclam_run.run_mrclam`)."""
-    true = np.asarray(stream.obs_subject).tolist()
-    given = true if subjects is None else [int(s) for s in subjects]
-    rr, ph = np.asarray(stream.obs_r).tolist(), np.asarray(stream.obs_phi).tolist()
-    obs_step = np.asarray(stream.obs_step)
-    ds_l, ds_r = np.asarray(stream.ds_l).tolist(), np.asarray(stream.ds_r).tolist()
-    j, n_obs = 0, obs_step.size
-    for i in range(np.asarray(stream.t).size):
-        if i > 0:
-            yield PREDICT, ds_l[i - 1], ds_r[i - 1]
-        if j < n_obs and obs_step[j] == i:
-            k = j
-            while j < n_obs and obs_step[j] == i:
-                j += 1
-            yield FRAME, [(given[m], rr[m], ph[m]) for m in range(k, j)], true[k:j]
-        yield POSE,
-
-
-def misread_run(run, fraction: float, seed: int = 0, gate_probability=None, quality=None) -> dict:
-    """Known association on a room run whose ids are misread: what the χ² gate catches.
-
-    A seeded ``fraction`` of all observations of ``run`` (its precomputed ``observations``) get a
-    random other marker id (:func:`inject_misread_ids`); :class:`KnownAssociation` with
-    ``gate_probability`` (``None``: no gate) and the landmark-quality rule ``quality`` (a
-    :class:`LandmarkQuality` or ``None``) then runs the whole run. A misread is *caught* when the
-    gate rejects it. One that is not caught either updates the wrong landmark or, if its wrong id is
-    not mapped yet, founds a landmark at the wrong place (later re-observations of that id are then
-    compared against it).
-
-    Returns the counts (``misread``, ``caught``, ``uncaught_updates``, ``uncaught_new``,
-    ``false_rejects`` — correct ids the gate rejected), ``caught_fraction``, and the final map's
-    ``landmark_rmse`` over the true markers and ``max_landmark_error``.
-    """
-    obs = run.observations
-    frames = np.asarray(obs.frame_index)
-    all_obs = [(int(m), float(r), float(p)) for m, r, p in zip(obs.marker_id, obs.r, obs.phi, strict=True)]
-    wrong, true_ids, flipped = inject_misread_ids(all_obs, fraction, run.markers.keys(), seed)
-    by_frame: dict[int, list[int]] = {}
-    for k, f in enumerate(frames):
-        by_frame.setdefault(int(f), []).append(k)
-    slam = EKFSLAM(pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **dict(run.noise))
-    assoc = KnownAssociation(gate_probability, quality=quality)
-    counts = dict(misread=int(flipped.sum()), caught=0, uncaught_updates=0, uncaught_new=0, false_rejects=0)
-    events = room_events(run, lambda k: [wrong[i] for i in by_frame.get(k, [])],
-                         lambda k: [true_ids[i] for i in by_frame.get(k, [])])
-    k = -1                                    # room_events yields the frames in order 0, 1, …
-    for ev in events:
-        if ev[0] == PREDICT:
-            slam.predict(ev[1], ev[2])
-        elif ev[0] == FRAME:
-            k += 1
-            idx = by_frame.get(k, [])
-            for o, i in zip(assoc.process(slam, ev[1]), idx, strict=True):
-                rejected = o.landmark_id is None
-                if flipped[i]:
-                    if rejected:
-                        counts["caught"] += 1
-                    elif o.result.new_landmark:
-                        counts["uncaught_new"] += 1
-                    else:
-                        counts["uncaught_updates"] += 1
-                elif rejected:
-                    counts["false_rejects"] += 1
-    assoc.finish(slam)
-    lms = slam.landmarks
-    err = np.array([np.hypot(*(lms[m] - run.markers[m])) for m in run.markers if m in lms])
-    counts["markers_mapped"] = int(err.size)
-    counts["caught_fraction"] = counts["caught"] / counts["misread"] if counts["misread"] else float("nan")
-    counts["landmark_rmse"] = float(np.sqrt(np.mean(err ** 2)))
-    counts["max_landmark_error"] = float(err.max())
-    counts["slam"] = slam
-    return counts
-
-
-def evaluate(slam, association: Association, events, true_markers: dict, truth_poses=None, truth_valid=None,
-             reference: dict | None = None) -> dict:
-    """Replay ``events`` with ``association`` and score it: the numbers of issue 12's evaluation.
-
-    :meth:`AssociationLog.summary` (precision, recall, spurious and missed landmarks, landmark RMSE as
-    estimated) plus ``landmark_rmse_aligned`` (after the rigid 2-D alignment of the representatives
-    onto the truth, :func:`metrics.rigid_alignment_2d`: the map frame's gauge drifts on long runs),
-    ``pose_rmse`` against ``truth_poses`` (one per recorded pose; ``truth_valid`` masks samples without
-    trustworthy truth), and, given the ``reference`` result of known association on the same run,
-    ``landmark_rmse_ratio`` and ``landmark_rmse_aligned_ratio`` (this / known's). ``replay`` holds the
-    :class:`Replay`.
-    """
-    rp = replay(slam, association, events)
-    s = rp.log.summary(rp.slam, true_markers)
-    rep = s["representatives"]
-    if len(rep) >= 2:
-        est = np.array([rp.slam.landmarks[rep[t]] for t in rep])
-        tru = np.array([np.asarray(true_markers[t], dtype=float) for t in rep])
-        R, t = metrics.rigid_alignment_2d(est, tru)
-        e = metrics.apply_alignment_2d(R, t, est) - tru
-        s["landmark_rmse_aligned"] = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
-    else:
-        s["landmark_rmse_aligned"] = float("nan")
-    s["pose_rmse"] = float("nan")
-    if truth_poses is not None:
-        truth_poses = np.asarray(truth_poses, dtype=float).reshape(-1, 3)
-        if truth_poses.shape != rp.poses.shape:
-            raise ValueError(f"truth_poses: {truth_poses.shape[0]} poses for {rp.poses.shape[0]} recorded ones")
-        ok = np.ones(len(truth_poses), bool) if truth_valid is None else np.asarray(truth_valid, bool)
-        s["pose_rmse"] = metrics.position_rmse(rp.poses[ok], truth_poses[ok])
-    if reference is not None:
-        s["landmark_rmse_ratio"] = s["landmark_rmse"] / reference["landmark_rmse"]
-        s["landmark_rmse_aligned_ratio"] = s["landmark_rmse_aligned"] / reference["landmark_rmse_aligned"]
-    s["jcbb_nodes_max"] = max(rp.nodes) if rp.nodes else 0
-    s["replay"] = rp
-    return s
-
-
-def sensor_ambiguity(true_poses, observations, true_markers: dict, noise, gate_probability: float = 0.99) -> dict:
-    """How well could *any* association do if the pose and the map were known exactly?
-
-    For every observation ``(true_id, r, φ)`` taken from ``true_poses[i]``, the Mahalanobis distance
-    to every true marker under the measurement noise alone (``noise(r, φ)`` → Q; no pose or map
-    uncertainty). Returns ``nearest_correct`` — the fraction whose nearest marker is the true one (an
-    upper bound for maximum-likelihood association on this sensor) — and ``ambiguous``, the fraction
-    with two or more markers inside the χ²(2) gate.
-    """
-    from ekfslam_edu.measurement import observe
-    gate = chi2_threshold(_probability(gate_probability, "gate_probability"), 2)
-    ids = sorted(true_markers)
-    marks = [np.asarray(true_markers[i], dtype=float) for i in ids]
-    ok = amb = 0
-    obs = list(observations)
-    poses = np.asarray(true_poses, dtype=float).reshape(-1, 3)
-    if len(obs) != len(poses):
-        raise ValueError(f"true_poses: {len(poses)} poses for {len(obs)} observations")
-    for p, (tid, r, phi) in zip(poses, obs, strict=True):
-        Q = noise(r, phi)
-        d2 = np.array([mahalanobis2((r, phi), observe(p, m)[0], Q) for m in marks])
-        ok += ids[int(np.argmin(d2))] == int(tid)
-        amb += int(np.sum(d2 <= gate) >= 2)
-    n = max(len(obs), 1)
-    return {"nearest_correct": ok / n, "ambiguous": amb / n, "n_observations": len(obs)}
-
-
-# ------------------------------------------------------------------ for the pipeline (python -m ekfslam_edu run --association)
-def step(slam, association: Association, log: AssociationLog, observations, true_ids=None) -> list:
-    """One frame for a pipeline: associate, update, apply the quality rule, score against the true ids.
-
-    ``true_ids`` default to the observations' own ids (what the front end read). Returns the filter's
-    ``UpdateResult`` of every observation used (rejected ones have none).
-    """
-    observations = list(observations)
-    true_ids = [int(o[0]) for o in observations] if true_ids is None else list(true_ids)
-    before = slam.landmark_ids
-    outcomes = association.process(slam, observations)
-    log.record(slam, outcomes, true_ids, before)
-    return [o.result for o in outcomes if o.result is not None]
-
-
-def map_by_true_id(log: AssociationLog, slam, true_markers: dict):
-    """The final map keyed by true id: each true marker's representative landmark (see
-    :meth:`AssociationLog.summary`) with its covariance, for summaries that compare maps by id."""
-    rep = log.summary(slam, true_markers)["representatives"]
-    lms = slam.landmarks
-    return ({t: lms[lid] for t, lid in rep.items()}, {t: slam.landmark_cov(lid) for t, lid in rep.items()})
-
-
-def summary_keys(log: AssociationLog, slam, true_markers: dict, name: str) -> dict:
-    """What ``run --json`` adds: ``association``, ``association_precision``, ``association_recall``,
-    ``spurious_landmarks``, ``missed_landmarks``, ``association_rejected``."""
-    s = log.summary(slam, true_markers)
-    undefined = lambda x: None if isinstance(x, float) and math.isnan(x) else x  # noqa: E731  (JSON has no NaN)
-    return {"association": name, "association_precision": undefined(s["association_precision"]),
-            "association_recall": undefined(s["association_recall"]), "spurious_landmarks": s["spurious_landmarks"],
-            "missed_landmarks": s["missed_landmarks"], "association_rejected": s["n_rejected"]}

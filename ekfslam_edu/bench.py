@@ -94,26 +94,26 @@ def jcbb_cost(worst: int = 5) -> dict:
     (observations, hypotheses, milliseconds); and under ``"cluster"`` the exponential worst case:
     ``m`` observations of a tight cluster of ``m`` landmarks, all mutually compatible (hypotheses, ms).
     """
-    from ekfslam_edu import association, datasets, mrclam, mrclam_run
+    from ekfslam_edu import association, association_eval, compatibility, datasets, mrclam, mrclam_run
 
     def room():
         run = datasets.load_run()
         make = lambda: EKFSLAM(pose=np.array(run.truth_poses[0], float), wheelbase=run.wheelbase, **run.noise)  # noqa: E731
-        return make, lambda: association.room_events(run)
+        return make, lambda: association_eval.room_events(run)
 
     def mrclam1():
         robot = mrclam.load_robot(robot=1)
         stream = robot.events()
         noise = {k: v for k, v in mrclam_run.load_noise().items() if k in mrclam_run.NOISE_KEYS}
         make = lambda: EKFSLAM(pose=robot.truth_at(stream.t[0]), wheelbase=robot.wheelbase, **noise)  # noqa: E731
-        return make, lambda: association.stream_events(stream)
+        return make, lambda: association_eval.stream_events(stream)
 
     out = {}
     for name, setup in (("room", room), ("MR.CLAM robot 1", mrclam1)):
         make, events = setup()
         costs = {}
         for rule in (association.JCBB(), association.NearestNeighbour()):
-            costs[rule.name] = np.array(association.replay(make(), rule, events()).frame_cost, dtype=float)
+            costs[rule.name] = np.array(association_eval.replay(make(), rule, events()).frame_cost, dtype=float)
         jc, nn = costs["jcbb"], costs["nn"]
         order = np.lexsort((-jc[:, 2], -jc[:, 1]))[:worst]       # most hypotheses first, then slowest
         out[name] = {"frames": len(jc), "jcbb_median_ms": 1e3 * float(np.median(jc[:, 2])),
@@ -126,10 +126,10 @@ def jcbb_cost(worst: int = 5) -> dict:
         for j in range(m):                        # m landmarks 5 cm apart across the view, 2 m ahead
             f.update(j, 2.0, 0.025 * (j - (m - 1) / 2))
         obs = [(0, 2.0, 0.025 * (j - (m - 1) / 2) + 0.01) for j in range(m)]
-        z, Q = association._observation_arrays(f, obs)
-        pred = association.MapPrediction.of(f)
+        z, Q = compatibility.observation_arrays(f, obs)
+        pred = compatibility.MapPrediction.of(f)
         t0 = time.perf_counter()
-        _, _, _, nodes = association.jcbb(pred, z, Q, association.chi2_threshold(0.99, 2), 0.99)
+        _, _, _, nodes = association.jcbb(pred, z, Q, compatibility.chi2_threshold(0.99, 2), 0.99)
         out["cluster"][m] = (nodes, 1e3 * (time.perf_counter() - t0))
     return out
 

@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ekfslam_edu import association as assoc
+from ekfslam_edu import association_eval
 from ekfslam_edu import atomic, metrics, mrclam
 from ekfslam_edu._cli import Parser, positive_int, run_command
 from ekfslam_edu.motion import dead_reckoning
@@ -158,7 +158,7 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
     log = None
     if association is not None:
         association.reset()
-        log = assoc.AssociationLog()
+        log = association_eval.AssociationLog()
     n = stream.t.size
     poses = np.empty((n, 3))
     covs = np.empty((n, 3, 3))
@@ -181,7 +181,7 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
             while j < n_obs and obs_step[j] == i:
                 j += 1
             frame = list(zip(subj[k:j], rr[k:j], ph[k:j], strict=True))
-            updates.extend(assoc.step(slam, association, log, frame))
+            updates.extend(association_eval.step(slam, association, log, frame))
         poses[i] = slam._mu[:3]                           # read without the copies of the public views
         covs[i] = slam._cov[:3, :3]
         if i % 2000 == 0:
@@ -213,7 +213,7 @@ def summarize(result: MrclamResult) -> dict:
     log = result.association_log
     if log is not None and result.association.name != "known":
         # id-free association names landmarks by itself: compare each true landmark's representative
-        lms, covs = assoc.map_by_true_id(log, slam, robot.landmarks)
+        lms, covs = association_eval.map_by_true_id(log, slam, robot.landmarks)
     ok = result.truth_ok
     re_obs = [u for u in result.updates if not u.new_landmark]
     rejected = sum(1 for u in re_obs if not u.accepted)
@@ -236,7 +236,7 @@ def summarize(result: MrclamResult) -> dict:
         "noise": dict(result.noise),
     })
     if log is not None:
-        s.update(assoc.summary_keys(log, slam, robot.landmarks, result.association.name))
+        s.update(association_eval.summary_keys(log, slam, robot.landmarks, result.association.name))
     return s
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ekfslam_edu import association as assoc
+from ekfslam_edu import association_eval
 from ekfslam_edu import atomic, plotting
 from ekfslam_edu._cli import Parser, open_probability, run_command
 from ekfslam_edu.datasets import load_run
@@ -138,7 +139,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
                      source="frames" if use_frames else "observations")
     if association is not None:
         association.reset()
-        res.association, res.association_log = association, assoc.AssociationLog()
+        res.association, res.association_log = association, association_eval.AssociationLog()
     bar = None
     if progress:                    # imported only when drawn: tqdm.auto's import is a tenth of the short job
         from tqdm.auto import tqdm
@@ -158,7 +159,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
                         res.updates.append((float(frame_t[k]), u))
                 else:
                     res.updates.extend((float(frame_t[k]), u) for u in
-                                       assoc.step(slam, association, res.association_log, get_obs(k)))
+                                       association_eval.step(slam, association, res.association_log, get_obs(k)))
                 res.frame_means.append(slam.mean)
                 res.frame_landmark_ids.append(slam.landmark_ids)
                 if record_covariances:
@@ -193,7 +194,7 @@ def summarize(result: SlamResult, run) -> dict:
     log = result.association_log
     if log is not None and result.association.name != "known":
         # id-free association names landmarks by itself: compare each true marker's representative
-        lms, covs = assoc.map_by_true_id(log, slam, run.markers)
+        lms, covs = association_eval.map_by_true_id(log, slam, run.markers)
     re_obs = [u for _, u in result.updates if not u.new_landmark]
     s = {"source": result.source}
     s.update(summarize_estimate(
@@ -204,7 +205,7 @@ def summarize(result: SlamResult, run) -> dict:
         observations=len(result.updates), rejected=sum(1 for u in re_obs if not u.accepted),
         seconds=result.wall_time))
     if log is not None:
-        s.update(assoc.summary_keys(log, slam, run.markers, result.association.name))
+        s.update(association_eval.summary_keys(log, slam, run.markers, result.association.name))
     return s
 
 

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from ekfslam_edu import association as A
+from ekfslam_edu import association_eval as AE
+from ekfslam_edu import compatibility as C
+from ekfslam_edu import landmark_quality as LQ
 from ekfslam_edu import measurement
 from ekfslam_edu.slam import EKFSLAM
 
@@ -50,7 +53,7 @@ def brute_force(pred, z, Q, gate, joint_probability):
             continue
         k = len(pairs)
         nis = pred.joint_nis(pairs, z, Q)
-        if k and nis > A.chi2_threshold(joint_probability, 2 * k):
+        if k and nis > C.chi2_threshold(joint_probability, 2 * k):
             continue
         if k > best_k or (k == best_k and k and nis < best_nis):
             best_k, best_nis, best = k, nis, list(hyp)
@@ -62,9 +65,9 @@ def test_jcbb_finds_the_brute_force_optimum(seed):
     rng = np.random.default_rng(seed)
     slam = small_map(rng, int(rng.integers(3, 6)))
     obs = frame_near(rng, slam, int(rng.integers(2, 5)))
-    z, Q = A._observation_arrays(slam, obs)
-    pred = A.MapPrediction.of(slam)
-    gate = A.chi2_threshold(0.99, 2)
+    z, Q = C.observation_arrays(slam, obs)
+    pred = C.MapPrediction.of(slam)
+    gate = C.chi2_threshold(0.99, 2)
     pairing, nis, _, nodes = A.jcbb(pred, z, Q, gate, 0.95)
     expected, k, expected_nis = brute_force(pred, z, Q, gate, 0.95)
     assert sum(j is not None for j in pairing) == k
@@ -80,16 +83,16 @@ def test_some_random_problems_are_ambiguous():
         rng = np.random.default_rng(seed)
         slam = small_map(rng, int(rng.integers(3, 6)))
         obs = frame_near(rng, slam, int(rng.integers(2, 5)))
-        z, Q = A._observation_arrays(slam, obs)
-        d2 = A.MapPrediction.of(slam).mahalanobis(z, Q)
-        hard += int(np.any(np.sum(d2 <= A.chi2_threshold(0.99, 2), axis=1) >= 2))
+        z, Q = C.observation_arrays(slam, obs)
+        d2 = C.MapPrediction.of(slam).mahalanobis(z, Q)
+        hard += int(np.any(np.sum(d2 <= C.chi2_threshold(0.99, 2), axis=1) >= 2))
     assert hard >= 4
 
 
 def test_joint_covariance_matches_the_filter_and_a_dense_jacobian():
     rng = np.random.default_rng(3)
     slam = small_map(rng, 4)
-    pred = A.MapPrediction.of(slam)
+    pred = C.MapPrediction.of(slam)
     mu, P = slam.mean, slam.cov
     H = np.zeros((8, mu.size))
     for a, mid in enumerate(slam.landmark_ids):
@@ -133,7 +136,7 @@ def _obs_at_distance(slam, d2_wanted):
 
 def test_nearest_neighbour_gate_and_new_landmark_threshold():
     nn = A.NearestNeighbour(gate_probability=0.99, alpha=20.0, quality=None)
-    gate = A.chi2_threshold(0.99, 2)
+    gate = C.chi2_threshold(0.99, 2)
     slam = _one_landmark()
     assert nn.associate(slam, [_obs_at_distance(slam, 0.5 * gate)])[0].target == 7
     assert nn.associate(slam, [_obs_at_distance(slam, 0.5 * (gate + 20.0))])[0].target is A.REJECT
@@ -154,7 +157,7 @@ def test_nearest_neighbour_gives_a_landmark_to_one_observation_per_frame():
 
 
 def test_quality_rule_removes_an_unconfirmed_landmark_and_keeps_a_confirmed_one():
-    assoc = A.NearestNeighbour(0.99, quality=A.LandmarkQuality(window=5, min_observations=2))
+    assoc = A.NearestNeighbour(0.99, quality=LQ.LandmarkQuality(window=5, min_observations=2))
     slam = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
     assoc.process(slam, [(0, 2.0, 0.0), (0, 1.5, 1.0)])      # two new landmarks
     real, spurious = slam.landmark_ids
@@ -171,7 +174,7 @@ def test_quality_rule_removes_an_unconfirmed_landmark_and_keeps_a_confirmed_one(
 
 
 def test_finish_drops_still_provisional_landmarks():
-    assoc = A.JCBB(0.99, quality=A.LandmarkQuality(window=50, min_observations=3))
+    assoc = A.JCBB(0.99, quality=LQ.LandmarkQuality(window=50, min_observations=3))
     slam = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
     for _ in range(3):
         assoc.process(slam, [(0, 2.0, 0.0)])
@@ -196,9 +199,9 @@ def test_other_parameter_checks():
     with pytest.raises(ValueError, match="joint_probability"):
         A.JCBB(joint_probability=1.0)
     with pytest.raises(ValueError, match="window"):
-        A.LandmarkQuality(window=0)
+        LQ.LandmarkQuality(window=0)
     with pytest.raises(ValueError, match="min_observations"):
-        A.LandmarkQuality(min_observations=1.5)
+        LQ.LandmarkQuality(min_observations=1.5)
     with pytest.raises(ValueError, match="gate_probability"):
         A.KnownAssociation(gate_probability=-0.1)
     with pytest.raises(TypeError, match="quality"):
@@ -209,7 +212,7 @@ def test_other_parameter_checks():
         A.make_association("known", alpha=3.0)
     with pytest.raises(ValueError, match="alpha"):
         A.make_association("nn", alpha=-3.0)
-    assert isinstance(A.make_association("jcbb", window=4).quality, A.LandmarkQuality)
+    assert isinstance(A.make_association("jcbb", window=4).quality, LQ.LandmarkQuality)
 
 
 def test_known_gate_rejects_a_misread_id_and_keeps_the_right_one():
@@ -224,7 +227,7 @@ def test_known_gate_rejects_a_misread_id_and_keeps_the_right_one():
 
 def test_log_counts_precision_and_recall_as_defined():
     """Two frames by hand: a correct creation, a wrong pairing, a rejection, a duplicate creation."""
-    log = A.AssociationLog()
+    log = AE.AssociationLog()
     slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-4, 1e-4, 1e-5]), **NOISE)
     assoc = A.NearestNeighbour(0.99, alpha=30.0, quality=None)
     before = slam.landmark_ids
@@ -242,14 +245,14 @@ def test_log_counts_precision_and_recall_as_defined():
 
 def test_inject_misread_ids_is_seeded_and_changes_the_id():
     obs = [(i % 4, 1.0 + i, 0.1) for i in range(400)]
-    a, true_a, fa = A.inject_misread_ids(obs, 0.1, range(4), seed=3)
-    b, _, fb = A.inject_misread_ids(obs, 0.1, range(4), seed=3)
+    a, true_a, fa = AE.inject_misread_ids(obs, 0.1, range(4), seed=3)
+    b, _, fb = AE.inject_misread_ids(obs, 0.1, range(4), seed=3)
     assert a == b and np.array_equal(fa, fb)
     assert 20 <= fa.sum() <= 60
     assert all((o[0] != t) == f for o, t, f in zip(a, true_a, fa, strict=True))
     assert true_a == [o[0] for o in obs]
     with pytest.raises(ValueError, match="fraction"):
-        A.inject_misread_ids(obs, 1.5, range(4))
+        AE.inject_misread_ids(obs, 1.5, range(4))
 
 
 # ------------------------------------------------------------------ the bundled room run
@@ -266,7 +269,7 @@ def _filter(run):
 def test_known_association_reproduces_the_pipeline_bit_for_bit(room):
     from ekfslam_edu.pipeline import run_slam
     ref = run_slam(room, use_frames=False)
-    rp = A.replay(_filter(room), A.KnownAssociation(), A.room_events(room))
+    rp = AE.replay(_filter(room), A.KnownAssociation(), AE.room_events(room))
     assert np.array_equal(rp.slam.mean, ref.slam.mean)
     assert np.array_equal(rp.slam.cov, ref.slam.cov)
     assert np.array_equal(rp.poses, ref.poses)
@@ -276,10 +279,10 @@ def test_known_association_reproduces_the_pipeline_bit_for_bit(room):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["nn", "jcbb"])
 def test_room_without_ids_meets_the_target(room, name):
-    known = A.replay(_filter(room), A.KnownAssociation(), A.room_events(room)).log
-    ref = A.replay(_filter(room), A.KnownAssociation(), A.room_events(room))
+    known = AE.replay(_filter(room), A.KnownAssociation(), AE.room_events(room)).log
+    ref = AE.replay(_filter(room), A.KnownAssociation(), AE.room_events(room))
     ref_rmse = ref.log.summary(ref.slam, room.markers)["landmark_rmse"]
-    rp = A.replay(_filter(room), A.make_association(name), A.room_events(room))
+    rp = AE.replay(_filter(room), A.make_association(name), AE.room_events(room))
     s = rp.log.summary(rp.slam, room.markers)
     assert known.n_observations == s["n_observations"]
     assert s["association_precision"] >= 0.99
@@ -400,12 +403,12 @@ def test_pipeline_with_known_association_is_the_plain_pipeline(room):
 
 @pytest.mark.slow
 def test_misread_ids_gate_and_quality_rule(room):
-    clean = A.misread_run(room, 0.0, seed=0)
-    free = A.misread_run(room, 0.01, seed=0)                       # no gate: every misread is used
+    clean = AE.misread_run(room, 0.0, seed=0)
+    free = AE.misread_run(room, 0.01, seed=0)                       # no gate: every misread is used
     assert free["misread"] >= 10 and free["caught"] == 0
     assert free["landmark_rmse"] > 10 * clean["landmark_rmse"]
     for seed in range(3):
-        c = A.misread_run(room, 0.01, seed=seed, gate_probability=0.999, quality=A.LandmarkQuality())
+        c = AE.misread_run(room, 0.01, seed=seed, gate_probability=0.999, quality=LQ.LandmarkQuality())
         # markers are far apart: a misread to a mapped id is always far outside the gate
         assert c["uncaught_updates"] == 0
         assert c["caught"] + c["uncaught_new"] == c["misread"]
@@ -439,23 +442,23 @@ def test_sensor_ambiguity_separates_far_and_close_markers():
     far = {1: (2.0, 0.0), 2: (2.0, 1.0)}
     close = {1: (2.0, 0.0), 2: (2.05, 0.0)}                # 5 cm apart along the range: one σ
     obs = [(1, 2.0, 0.0), (2, 2.0, 0.4636476)]             # exact observations of the two far markers
-    a = A.sensor_ambiguity(pose, obs, far, noise)
+    a = AE.sensor_ambiguity(pose, obs, far, noise)
     assert a["nearest_correct"] == 1.0 and a["ambiguous"] == 0.0
-    b = A.sensor_ambiguity(pose, [(1, 2.03, 0.0), (2, 2.03, 0.0)], close, noise)
+    b = AE.sensor_ambiguity(pose, [(1, 2.03, 0.0), (2, 2.03, 0.0)], close, noise)
     assert b["ambiguous"] == 1.0 and b["nearest_correct"] == 0.5    # the same reading can only be right once
     with pytest.raises(ValueError, match="true_poses"):
-        A.sensor_ambiguity(np.zeros((3, 3)), obs, far, noise)
+        AE.sensor_ambiguity(np.zeros((3, 3)), obs, far, noise)
 
 
 def test_evaluate_scores_a_replay_against_a_reference(room):
-    ref = A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses)
-    again = A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses,
+    ref = AE.evaluate(_filter(room), A.KnownAssociation(), AE.room_events(room), room.markers, room.truth_poses)
+    again = AE.evaluate(_filter(room), A.KnownAssociation(), AE.room_events(room), room.markers, room.truth_poses,
                        reference=ref)
     assert again["landmark_rmse_ratio"] == 1.0 and again["landmark_rmse_aligned_ratio"] == 1.0
     assert again["landmark_rmse_aligned"] <= again["landmark_rmse"] + 1e-12
     assert 0 < again["pose_rmse"] < 0.1
     with pytest.raises(ValueError, match="truth_poses"):
-        A.evaluate(_filter(room), A.KnownAssociation(), A.room_events(room), room.markers, room.truth_poses[:-1])
+        AE.evaluate(_filter(room), A.KnownAssociation(), AE.room_events(room), room.markers, room.truth_poses[:-1])
 
 
 # ------------------------------------------------------------------ robustness where the sensor is ambiguous
@@ -509,8 +512,8 @@ def test_jcbb_ambiguity_test_turns_wrong_pairings_into_rejections():
 def test_nearest_neighbour_ambiguity_test_refuses_a_second_compatible_landmark():
     slam = _cluster()
     frame = _frames_of_1_and_2(slam, 1, seed=1)[0][:1]     # landmark 1 alone: 0 and 1 both in the gate
-    d2 = A.MapPrediction.of(slam).mahalanobis(*A._observation_arrays(slam, frame))[0]
-    assert np.sum(d2 <= A.chi2_threshold(0.99, 2)) >= 2
+    d2 = C.MapPrediction.of(slam).mahalanobis(*C.observation_arrays(slam, frame))[0]
+    assert np.sum(d2 <= C.chi2_threshold(0.99, 2)) >= 2
     assert A.NearestNeighbour(quality=None).associate(slam, frame)[0].target in (0, 1)
     assert A.NearestNeighbour(quality=None, ambiguity_ratio=100.0).associate(slam, frame)[0].target is A.REJECT
     sharp = _cluster(step=False, separation=0.5)
@@ -520,8 +523,8 @@ def test_nearest_neighbour_ambiguity_test_refuses_a_second_compatible_landmark()
 
 def test_joint_log_likelihood_of_one_pairing_is_the_individual_one():
     slam = _cluster()
-    pred = A.MapPrediction.of(slam)
-    z, Q = A._observation_arrays(slam, _frames_of_1_and_2(slam, 1, seed=3)[0])
+    pred = C.MapPrediction.of(slam)
+    z, Q = C.observation_arrays(slam, _frames_of_1_and_2(slam, 1, seed=3)[0])
     ll, d2 = pred.log_likelihoods(z, Q), pred.mahalanobis(z, Q)
     for i, j in [(0, 0), (0, 1), (1, 2)]:
         D2, lj = pred.joint_log_likelihood([(i, j)], z, Q)
@@ -529,7 +532,7 @@ def test_joint_log_likelihood_of_one_pairing_is_the_individual_one():
 
 
 def test_tentative_landmark_does_not_move_the_pose_and_is_confirmed_by_reobservation():
-    assoc = A.NearestNeighbour(quality=A.TentativeLandmarks(window=5, min_observations=3))
+    assoc = A.NearestNeighbour(quality=LQ.TentativeLandmarks(window=5, min_observations=3))
     slam = EKFSLAM(pose=(0.0, 0.0, 0.0), pose_cov=np.diag([1e-3, 1e-3, 1e-3]), **NOISE)
     slam.update(50, 2.0, 0.5)                               # one mapped landmark, correlated with the pose
     mean, cov = slam.mean, slam.cov
@@ -544,7 +547,7 @@ def test_tentative_landmark_does_not_move_the_pose_and_is_confirmed_by_reobserva
 
 
 def test_tentative_landmark_expires_and_refuses_ambiguity():
-    q = A.TentativeLandmarks(window=3, min_observations=3)
+    q = LQ.TentativeLandmarks(window=3, min_observations=3)
     assoc = A.NearestNeighbour(quality=q)
     slam = EKFSLAM(pose=(0.0, 0.0, 0.0), **NOISE)
     assoc.process(slam, [(0, 3.0, 0.0)])
@@ -565,8 +568,8 @@ def test_crowd_rule_maps_a_second_landmark_inside_the_gate():
     slam.predict(0.3, 0.32)
     z0 = measurement.observe(slam.pose, slam.landmarks[0])[0]
     frame = [(0, *z0), (0, z0[0] - 0.03, z0[1] + 0.03)]     # a second tube 10 cm beside the first
-    d2 = A.MapPrediction.of(slam).mahalanobis(*A._observation_arrays(slam, frame))
-    assert np.all(d2 <= A.chi2_threshold(0.99, 2))          # both observations fit landmark 0 alone
+    d2 = C.MapPrediction.of(slam).mahalanobis(*C.observation_arrays(slam, frame))
+    assert np.all(d2 <= C.chi2_threshold(0.99, 2))          # both observations fit landmark 0 alone
     plain = [d.target for d in A.JCBB(quality=None).associate(slam, frame)]
     crowd = [d.target for d in A.JCBB(quality=None, crowd_rule=True).associate(slam, frame)]
     assert plain == [0, A.REJECT] and crowd == [0, A.NEW]
@@ -583,12 +586,12 @@ def test_ambiguity_ratio_is_checked(value):
 
 def test_tentative_and_crowd_parameters_are_checked():
     with pytest.raises(ValueError, match="gate_probability"):
-        A.TentativeLandmarks(gate_probability=1.0)
+        LQ.TentativeLandmarks(gate_probability=1.0)
     with pytest.raises(ValueError, match="min_observations"):
-        A.TentativeLandmarks(min_observations=0)
+        LQ.TentativeLandmarks(min_observations=0)
     with pytest.raises(TypeError, match="crowd_rule"):
         A.JCBB(crowd_rule="yes")
-    assert isinstance(A.make_association("nn", tentative=True).quality, A.TentativeLandmarks)
+    assert isinstance(A.make_association("nn", tentative=True).quality, LQ.TentativeLandmarks)
     assert A.make_association("jcbb").ambiguity_ratio == A.DEFAULT_AMBIGUITY_RATIO
     assert A.make_association("jcbb", ambiguity_ratio=None).ambiguity_ratio is None
 

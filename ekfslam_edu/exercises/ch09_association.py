@@ -3,7 +3,7 @@
 Exercises:
 
 - ``mahalanobis(z, z_hat, S) -> float``: ``d² = νᵀ S⁻¹ ν`` with ``ν = z − ẑ`` and its bearing wrapped,
-  compared with :func:`ekfslam_edu.association.mahalanobis2`;
+  compared with :func:`ekfslam_edu.compatibility.mahalanobis2`;
 - ``nn_decision(d2_row, gate, alpha)``: Table 10.2's rule for one observation — the nearest landmark's
   index if its ``d² ≤ min(gate, α)``, ``"new"`` if the nearest ``d² > α``, else ``"reject"`` —
   compared with :func:`ekfslam_edu.association.decide`;
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ekfslam_edu import association
+from ekfslam_edu import association, compatibility
 from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed, unpack
 
 
@@ -41,7 +41,7 @@ def check_mahalanobis(func) -> None:
     """Check ``func(z, z_hat, S) -> d²`` on six seeded innovations, one across the ±π bearing seam."""
     for k, (z, z_hat, S) in enumerate(mahalanobis_cases()):
         got = call(func, z.copy(), z_hat.copy(), S.copy(), name="mahalanobis")
-        expected = association.mahalanobis2(z, z_hat, S)
+        expected = compatibility.mahalanobis2(z, z_hat, S)
         raw = z - z_hat
         wrapped = raw.copy()
         wrapped[1] = (wrapped[1] + np.pi) % (2 * np.pi) - np.pi
@@ -55,7 +55,7 @@ def check_mahalanobis(func) -> None:
 
 
 def decision_cases():
-    gate = association.chi2_threshold(0.99, 2)
+    gate = compatibility.chi2_threshold(0.99, 2)
     return [
         (np.array([3.0, 0.4, 12.0]), gate, 20.0),       # clearly the second landmark
         (np.array([15.0, 11.0, 40.0]), gate, 20.0),     # outside the gate, inside α: reject
@@ -121,16 +121,16 @@ def check_joint_test(func) -> None:
              "use the full joint S: the off-diagonal blocks (the shared robot pose) are what makes the test joint"),
             (float(nu @ S @ nu), "use S⁻¹, not S"),
         ], atol=1e-9)
-        compare(got[1], association.chi2_threshold(p, 2 * k), "threshold", inputs, hints=[
-            (association.chi2_threshold(p, 2), "the stacked innovation has 2k degrees of freedom, not 2"),
-            (association.chi2_threshold(p, k), "each pairing contributes two numbers (r and φ): 2k degrees of freedom"),
-            (k * association.chi2_threshold(p, 2), "the χ²(2k) quantile is not k times the χ²(2) one: use scipy.stats.chi2.ppf"),
+        compare(got[1], compatibility.chi2_threshold(p, 2 * k), "threshold", inputs, hints=[
+            (compatibility.chi2_threshold(p, 2), "the stacked innovation has 2k degrees of freedom, not 2"),
+            (compatibility.chi2_threshold(p, k), "each pairing contributes two numbers (r and φ): 2k degrees of freedom"),
+            (k * compatibility.chi2_threshold(p, 2), "the χ²(2k) quantile is not k times the χ²(2) one: use scipy.stats.chi2.ppf"),
         ], atol=1e-9)
     passed("joint_test: D² with the full joint S against χ²(2k)")
 
 
 def refuse_cases():
-    gate = association.chi2_threshold(0.99, 2)
+    gate = compatibility.chi2_threshold(0.99, 2)
     return [  # (ℓ row, d² row, chosen j, gate, ratio)
         (np.array([-1.0, -1.5, -30.0]), np.array([1.0, 2.0, 50.0]), 0, gate, 100.0),    # rival 1.6x less likely: refuse
         (np.array([-1.0, -9.0, -30.0]), np.array([1.0, 8.5, 50.0]), 0, gate, 100.0),    # rival 3000x less likely: keep
