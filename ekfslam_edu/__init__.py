@@ -19,6 +19,7 @@ The modules follow the course:
 - :mod:`ekfslam_edu.noise_fit`   fitting eq. 10's noise (with floors) to observation errors
 - :mod:`ekfslam_edu.accuracy`    the front end's observations against a run's ground truth
 - :mod:`ekfslam_edu.simulate`    the simulator that recorded ``data/room``
+- :mod:`ekfslam_edu.render`      its renderer: the marked floor's texture, ray-cast camera images
 - :mod:`ekfslam_edu.datasets`    loading and validating a recorded run
 - :mod:`ekfslam_edu.mrclam`      the UTIAS MR.CLAM real-robot loader (commanded odometry, Vicon truth)
 - :mod:`ekfslam_edu.mrclam_fit`  fitting odometry k and measurement noise to an MR.CLAM robot against Vicon

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ekfslam_edu import aruco, simulate
+from ekfslam_edu import aruco, render, simulate
 from ekfslam_edu.accuracy import true_observation
 from ekfslam_edu.camera import Camera, marker_corners_world, mount_transform
 
@@ -22,8 +22,8 @@ def scene():
     markers = {7: np.array([0.9, 0.15]), 12: np.array([1.35, -0.35]), 30: np.array([0.7, -0.3])}
     yaws = {7: 0.4, 12: -1.1, 30: 2.5}
     rng = np.random.default_rng(42)
-    floor = simulate.make_floor(cfg, markers, yaws, rng, bounds=(-0.5, -1.5, 3.5, 1.5))
-    renderer = simulate.Renderer(cfg, cam, floor)
+    floor = render.make_floor(cfg, markers, yaws, rng, bounds=(-0.5, -1.5, 3.5, 1.5))
+    renderer = render.Renderer(cfg, cam, floor)
     pose = (0.0, 0.0, 0.0)
     img = renderer.render(pose, v=0.25, omega=0.2, rng=rng)
     return cfg, cam, markers, renderer, img

@@ -11,7 +11,6 @@ import cv2
 import numpy as np
 import pytest
 
-from ekfslam_edu import simulate
 from ekfslam_edu.__main__ import main
 from ekfslam_edu.datasets import DEFAULT_RUN, load_run
 
@@ -265,7 +264,7 @@ def test_an_interrupted_simulate_leaves_the_previous_run(tmp_path, capsys, monke
             raise KeyboardInterrupt
         return np.zeros((self.camera.height, self.camera.width), np.uint8)
 
-    monkeypatch.setattr(simulate.Renderer, "render", render)
+    monkeypatch.setattr("ekfslam_edu.render.Renderer.render", render)
     code = main(["simulate", "--out", str(out), "--force", "--duration", "2.5", "--no-progress"])
     assert code == 130 and "interrupted" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["encoders.csv"]

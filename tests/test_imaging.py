@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ekfslam_edu import aruco, imaging, simulate
+from ekfslam_edu import aruco, imaging, render, simulate
 
 
 def test_tone_curve_levels_and_its_inverse():
@@ -72,10 +72,10 @@ def test_a_painted_misread_decodes_as_the_other_id():
     cam = simulate.make_camera(cfg)
     pose = np.array([1.0, 1.0, 0.0])
     xy, yaw = np.array([2.1, 1.05]), 0.4
-    floor = simulate.make_floor(cfg, {3: xy}, {3: yaw}, np.random.default_rng(0), bounds=(0.0, 0.0, 3.5, 2.5))
-    ren = simulate.Renderer(cfg, cam, floor)
+    floor = render.make_floor(cfg, {3: xy}, {3: yaw}, np.random.default_rng(0), bounds=(0.0, 0.0, 3.5, 2.5))
+    ren = render.Renderer(cfg, cam, floor)
     fe = aruco.MarkerFrontEnd(cam, cfg.marker_length, cfg.dictionary)
     plain = ren.render(pose, rng=np.random.default_rng(1))
-    painted = ren.render(pose, rng=np.random.default_rng(1), misread=(xy, yaw, simulate.marker_bits(cfg.dictionary, 17)))
+    painted = ren.render(pose, rng=np.random.default_rng(1), misread=(xy, yaw, render.marker_bits(cfg.dictionary, 17)))
     assert [o.marker_id for o in fe.process(plain)] == [3]
     assert [o.marker_id for o in fe.process(painted)] == [17]
