@@ -48,7 +48,7 @@ edges         +0.00   −0.00   −0.01   −0.03   +0.01   +0.03   +0.25   +0.0
 +0.4 to +1.5 cm at 1.25–1.5 m; ``none`` is worse (+2.2 cm at 1.25 m). ``apriltag`` is unbiased too
 (it also fits lines to the edges) but takes 46 ms a frame (over a minute for the run) and detects
 fewer far markers; with ``aprilTagQuadDecimate`` 1.5–2 it is fast but loses more. ``edges`` costs
-~0.9 ms a marker, ~2 ms a frame on top of the detector (about 3 s of the whole ``run`` from frames, which
+~0.8 ms a marker, ~1.7 ms a frame on top of the detector (about 2.5 s of the whole ``run`` from frames, which
 takes ~8 s on 2 cores; it was ~3 ms a marker and ~15 s before the per-side numpy calls were batched).
 
 Measured on the bundled run ``data/room`` with the defaults (:func:`ekfslam_edu.accuracy.detection_report`; table in
@@ -105,24 +105,6 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
 
-def _median_of_sorted(a) -> float:
-    """The median of a sorted 1-D array: the value ``np.median`` gives, without its per-call overhead."""
-    k = a.size // 2
-    return float(a[k]) if a.size % 2 else 0.5 * (float(a[k - 1]) + float(a[k]))
-
-
-def _tls_line(x, y):
-    """Total-least-squares line through the points ``(x, y)``: ``(mean x, mean y, unit normal x, y)``
-    and the centred coordinates. The normal is the minor eigenvector of the 2x2 scatter matrix
-    ``[[Sxx, Sxy], [Sxy, Syy]]`` in closed form: the major axis lies at ``½ atan2(2 Sxy, Sxx − Syy)``
-    (the same line as the SVD of the centred points, to rounding)."""
-    n = x.size
-    mx, my = float(x.sum()) / n, float(y.sum()) / n
-    dx, dy = x - mx, y - my
-    t = 0.5 * math.atan2(2.0 * float(dx @ dy), float(dx @ dx) - float(dy @ dy))
-    return mx, my, -math.sin(t), math.cos(t), dx, dy
-
-
 def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: float = 0.5) -> np.ndarray:
     """Sub-pixel corners of a detected black square from straight lines fitted to its four outer edges.
 
@@ -141,11 +123,12 @@ def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: flo
     unchanged if a side has too few edge points or a corner would move more than max(3 px, 15 % of
     the mean side).
 
-    Cost: about 1 ms per marker (3 iterations). The side geometry is scalar Python, the four sides'
-    profiles are sampled by one ``cv2.remap`` and their edge points undistorted by one
-    ``cv2.undistortPoints`` per iteration, each line's normal is the closed-form minor eigenvector of its
-    2x2 scatter matrix (:func:`_tls_line`), medians come from one sort, and the lines are intersected
-    with explicit cross products — per-call overhead of small numpy routines was most of the time.
+    Cost: about 0.8 ms per marker (3 iterations; ~1 ms one marker at a time). The side geometry is
+    scalar Python; the sides' profiles are sampled by one ``cv2.remap`` and their edge points undistorted
+    by one ``cv2.undistortPoints`` per iteration, each line's normal is the closed-form minor eigenvector
+    of its 2x2 scatter matrix (:func:`_tls_lines`), and the medians come from one sort —
+    per-call overhead of small numpy routines is most of the time, so :meth:`MarkerFrontEnd.refine`
+    refines all markers of a frame together (:func:`_refine_edges_many`).
     """
     img = np.asarray(image)
     if img.ndim != 2 or img.dtype.kind not in "uif":
@@ -161,95 +144,160 @@ def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: flo
 
 
 def _refine_edges(img, corners, K, dist, iterations, step):
-    """:func:`refine_corners_edges` without argument checks: ``img`` float32 grey, ``c0`` (4, 2) float."""
-    c0 = corners
-    cx, cy = c0[:, 0].tolist(), c0[:, 1].tolist()
+    """:func:`refine_corners_edges` without argument checks: ``img`` float32 grey, ``corners`` (4, 2) float."""
+    return _refine_edges_many(img, corners.reshape(1, 4, 2), K, dist, iterations, step)[0]
+
+
+def _segment_medians(values, seg, pos, counts):
+    """The median of each segment of ``values`` (point ``j`` is number ``pos[j]`` of segment ``seg[j]``):
+    the segments are padded with ``inf`` into the rows of one matrix and sorted together."""
+    table = np.full((counts.size, int(counts.max())), np.inf)
+    table[seg, pos] = values
+    table.sort(axis=1)
+    rows, mid = np.arange(counts.size), counts // 2
+    return np.where(counts % 2 == 1, table[rows, mid], 0.5 * (table[rows, mid - 1] + table[rows, mid]))
+
+
+def _tls_lines(x, y, seg, starts, counts):
+    """:func:`refine_corners_edges`' line fit for every contiguous segment of the points ``(x, y)`` at once:
+    ``(mean x, mean y, unit normal x, y)`` per segment and the centred coordinates of every point. The
+    normal is the minor eigenvector of the 2x2 scatter matrix ``[[Sxx, Sxy], [Sxy, Syy]]`` in closed form:
+    the major axis lies at ``½ atan2(2 Sxy, Sxx − Syy)`` (the same line as the SVD of the centred points,
+    to rounding)."""
+    mx, my = np.add.reduceat(x, starts) / counts, np.add.reduceat(y, starts) / counts
+    dx, dy = x - mx[seg], y - my[seg]
+    t = 0.5 * np.arctan2(2.0 * np.add.reduceat(dx * dy, starts),
+                         np.add.reduceat(dx * dx, starts) - np.add.reduceat(dy * dy, starts))
+    return mx, my, -np.sin(t), np.cos(t), dx, dy
+
+
+def _refine_edges_many(img, corners, K, dist, iterations, step):
+    """:func:`refine_corners_edges` for all ``(M, 4, 2)`` markers of one image at once.
+
+    The arithmetic of one marker at a time, with each numpy and OpenCV call made once per iteration
+    for every side of every marker still being refined (one ``cv2.remap``, one ``cv2.undistortPoints``,
+    one ``cv2.projectPoints``): the per-call overhead, most of the cost, is shared. The side geometry
+    stays scalar Python. Sides are ordered by the length of their profiles so that each profile's
+    derivative is summed (in float32, order-sensitive) over exactly its own samples.
+    """
+    c0 = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
     # a corner between an oblique long side and a short side slides along the long side by
     # 1/sin(angle) times the short side's correction: allow moves up to 3 px or 15 % of a side
-    max_move = max(3.0, 0.15 * sum(math.hypot(cx[i] - cx[i - 1], cy[i] - cy[i - 1]) for i in range(4)) / 4.0)
-    c = c0
+    max_move = np.array([max(3.0, 0.15 * sum(math.hypot(c[i][0] - c[i - 1][0], c[i][1] - c[i - 1][1])
+                                             for i in range(4)) / 4.0) for c in c0.tolist()])
+    result, current = c0.copy(), c0.copy()
+    active = list(range(c0.shape[0]))           # markers still being refined; the others keep c0
     for _ in range(iterations):
-        ctrx, ctry = (cx[0] + cx[1] + cx[2] + cx[3]) / 4.0, (cy[0] + cy[1] + cy[2] + cy[3]) / 4.0
-        area = 0.5 * abs((cx[2] - cx[0]) * (cy[3] - cy[1]) - (cy[2] - cy[0]) * (cx[3] - cx[1]))
-        sides, rows, width = [], 0, 0
-        for i in range(4):
-            j = (i + 1) % 4
-            px, py = cx[i], cy[i]
-            L = math.hypot(cx[j] - px, cy[j] - py)
-            if not L > 3.0:
-                return c0
-            dx, dy = (cx[j] - px) / L, (cy[j] - py) / L
-            nx, ny = dy, -dx                                          # outward normal
-            if (0.5 * (px + cx[j]) - ctrx) * nx + (0.5 * (py + cy[j]) - ctry) * ny < 0:
-                nx, ny = -nx, -ny
-            h = min(max(0.6 * area / L / 6.0, 1.0), 3.0)
-            m = h + 1.0
-            if L > 2 * m + 4:
-                num, u0, u1 = max(4, int(L - 2 * m)), m, L - m
+        sides = []
+        for mk in active:
+            cx, cy = current[mk, :, 0].tolist(), current[mk, :, 1].tolist()
+            ctrx, ctry = (cx[0] + cx[1] + cx[2] + cx[3]) / 4.0, (cy[0] + cy[1] + cy[2] + cy[3]) / 4.0
+            area = 0.5 * abs((cx[2] - cx[0]) * (cy[3] - cy[1]) - (cy[2] - cy[0]) * (cx[3] - cx[1]))
+            mine = []
+            for i in range(4):
+                j = (i + 1) % 4
+                px, py = cx[i], cy[i]
+                L = math.hypot(cx[j] - px, cy[j] - py)
+                if not L > 3.0:
+                    break
+                dx, dy = (cx[j] - px) / L, (cy[j] - py) / L
+                nx, ny = dy, -dx                                          # outward normal
+                if (0.5 * (px + cx[j]) - ctrx) * nx + (0.5 * (py + cy[j]) - ctry) * ny < 0:
+                    nx, ny = -nx, -ny
+                h = min(max(0.6 * area / L / 6.0, 1.0), 3.0)
+                m = h + 1.0
+                if L > 2 * m + 4:
+                    num, u0, u1 = max(4, int(L - 2 * m)), m, L - m
+                else:
+                    num, u0, u1 = 4, 0.3 * L, 0.7 * L
+                # along the side np.linspace(u0, u1, num); across it np.arange(s0, h + step + 1e-9, step),
+                # whose values are s0 + k·((s0 + step) − s0)
+                s0 = -h - step
+                n_s = math.ceil(((h + step + 1e-9) - s0) / step)
+                mine.append((n_s, mk, i, num, px, py, dx, dy, nx, ny, (u1 - u0) / (num - 1), u0, u1, s0,
+                             (s0 + step) - s0))
             else:
-                num, u0, u1 = 4, 0.3 * L, 0.7 * L
-            u = np.arange(num, dtype=float)                           # np.linspace(a, b, num)
-            u *= (u1 - u0) / (num - 1)
-            u += u0
-            u[-1] = u1
-            s = np.arange(-h - step, h + step + 1e-9, step)
-            sides.append((px, py, dx, dy, nx, ny, u, s, rows))
-            rows += num
-            width = max(width, s.size)
-        # one remap for the four sides: side i fills len(u) rows from r0 and its first len(s) columns
-        # (the rest of a row samples pixel (0, 0) and is ignored)
-        mapx = np.zeros((rows, width), np.float32)
-        mapy = np.zeros((rows, width), np.float32)
-        for px, py, dx, dy, nx, ny, u, s, r0 in sides:
-            mapx[r0:r0 + u.size, :s.size] = (px + u * dx)[:, None] + s * nx
-            mapy[r0:r0 + u.size, :s.size] = (py + u * dy)[:, None] + s * ny
-        prof_all = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        pts, counts = [], []
-        for px, py, dx, dy, nx, ny, u, s, r0 in sides:
-            prof = prof_all[r0:r0 + u.size, :s.size]
-            w = np.maximum(prof[:, 2:] - prof[:, :-2], 0.0)
-            ws = w.sum(axis=1)
-            ok = ws > 1e-3
-            n_ok = int(np.count_nonzero(ok))
-            if n_ok < 3:
-                return c0
-            if n_ok < ws.size:
-                w, ws, u = w[ok], ws[ok], u[ok]
-            off = (w @ s[1:-1]) / ws
-            p = np.empty((n_ok, 2))
-            p[:, 0] = px + u * dx + off * nx
-            p[:, 1] = py + u * dy + off * ny
-            pts.append(p)
-            counts.append(n_ok)
-        und = cv2.undistortPoints(np.concatenate(pts).reshape(-1, 1, 2), K, dist).reshape(-1, 2).T.copy()
-        lines, a = [], 0
-        for n_ok in counts:
-            x, y = und[0, a:a + n_ok], und[1, a:a + n_ok]
-            a += n_ok
-            mx, my, nnx, nny, dx, dy = _tls_line(x, y)
-            res = dx * nnx + dy * nny
-            dev = np.abs(res - _median_of_sorted(np.sort(res)))
-            mad = 1.4826 * _median_of_sorted(np.sort(dev))
-            keep = dev <= 3.0 * mad + 1e-12
-            if 3 <= int(np.count_nonzero(keep)) < n_ok:
-                mx, my, nnx, nny, _, _ = _tls_line(x[keep], y[keep])
-            lines.append((nnx, nny, -(nnx * mx + nny * my)))
-        xyz = np.ones((4, 3))
-        for i in range(4):                       # corner i = lines[i-1] x lines[i] (homogeneous)
-            a0, a1, a2 = lines[i - 1]
-            b0, b1, b2 = lines[i]
-            w3 = a0 * b1 - a1 * b0
-            if abs(w3) < 1e-12:
-                return c0
-            xyz[i, 0] = (a1 * b2 - a2 * b1) / w3
-            xyz[i, 1] = (a2 * b0 - a0 * b2) / w3
-        uv, _ = cv2.projectPoints(xyz.reshape(-1, 1, 3), _ZERO3, _ZERO3, K, dist)
-        new = uv.reshape(4, 2)
-        if not np.all(np.isfinite(new)) or np.max(np.hypot(*(new - c0).T)) > max_move:
-            return c0
-        c = new
-        cx, cy = c[:, 0].tolist(), c[:, 1].tolist()
-    return c
+                sides.extend(mine)
+        if not sides:
+            active = []
+            break
+        sides.sort(key=lambda side: side[0])                          # grouped by profile length
+        tab = np.array(sides)
+        n_s, mk_of, side_of, num = (tab[:, k].astype(np.intp) for k in range(4))
+        first = np.cumsum(num) - num                                  # first row of each side
+        per_row = np.repeat(np.ascontiguousarray(tab[:, 4:].T), num, axis=1)    # one contiguous row each
+        px, py, dx, dy, nx, ny, du, u0, _, s0, ds = per_row
+        u = (np.arange(px.size) - np.repeat(first, num)) * du + u0
+        u[first + num - 1] = tab[:, 12]
+        s = np.multiply.outer(ds, np.arange(int(n_s.max())))
+        s += s0[:, None]
+        ex, ey = px + u * dx, py + u * dy
+        mapx, mapy = np.empty(s.shape, np.float32), np.empty(s.shape, np.float32)
+        np.add(ex[:, None], s * nx[:, None], out=mapx)
+        np.add(ey[:, None], s * ny[:, None], out=mapy)
+        prof = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # the edge on every profile: centroid of the positive derivative within the profile's own samples
+        ws = np.empty(u.size, dtype=np.float32)
+        off = np.empty(u.size)
+        with np.errstate(divide="ignore", invalid="ignore"):         # flat profiles are dropped below
+            for a in range(len(sides)):
+                if a and sides[a][0] == sides[a - 1][0]:
+                    continue
+                b = next((k for k in range(a, len(sides)) if sides[k][0] != sides[a][0]), len(sides))
+                rows, w_len = slice(first[a], first[b - 1] + num[b - 1]), sides[a][0]
+                p = prof[rows, :w_len]
+                w = np.maximum(p[:, 2:] - p[:, :-2], 0.0)
+                ws[rows] = w.sum(axis=1)
+                off[rows] = np.einsum("ij,ij->i", w, s[rows, 1:w_len - 1]) / ws[rows]
+        ok = ws > 1e-3
+        n_ok = np.add.reduceat(ok, first, dtype=np.intp)
+        failed = set(mk_of[n_ok < 3].tolist())
+        if failed:                                                    # too few edge points on a side
+            keep_side = ~np.isin(mk_of, list(failed))
+            ok &= np.repeat(keep_side, num)
+            n_ok, mk_of, side_of = n_ok[keep_side], mk_of[keep_side], side_of[keep_side]
+        pts = np.empty((int(n_ok.sum()), 2))
+        pts[:, 0] = ex[ok] + off[ok] * nx[ok]
+        pts[:, 1] = ey[ok] + off[ok] * ny[ok]
+        if pts.shape[0]:
+            und = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+            x, y = und[:, 0].copy(), und[:, 1].copy()
+            # a line per side (total least squares), refitted without the residuals beyond 3 MAD
+            starts = np.cumsum(n_ok) - n_ok
+            seg = np.repeat(np.arange(n_ok.size), n_ok)
+            pos = np.arange(seg.size) - starts[seg]
+            mx, my, lnx, lny, cdx, cdy = _tls_lines(x, y, seg, starts, n_ok)
+            res = cdx * lnx[seg] + cdy * lny[seg]
+            dev = np.abs(res - _segment_medians(res, seg, pos, n_ok)[seg])
+            inlier = dev <= 3.0 * (1.4826 * _segment_medians(dev, seg, pos, n_ok))[seg] + 1e-12
+            n_in = np.add.reduceat(inlier, starts, dtype=np.intp)
+            refit = (n_in >= 3) & (n_in < n_ok)
+            if refit.any():
+                sel = inlier | ~refit[seg]
+                n2 = np.where(refit, n_in, n_ok)
+                mx2, my2, lnx2, lny2, _, _ = _tls_lines(x[sel], y[sel], seg[sel], np.cumsum(n2) - n2, n2)
+                mx, my, lnx, lny = (np.where(refit, v2, v) for v, v2 in
+                                    ((mx, mx2), (my, my2), (lnx, lnx2), (lny, lny2)))
+            # corner i = line of side i-1 x line of side i (homogeneous), for each marker left
+            order = np.lexsort((side_of, mk_of))
+            lines = np.stack([lnx, lny, -(lnx * mx + lny * my)], axis=1)[order].reshape(-1, 4, 3)
+            mks = mk_of[order][::4]
+            a, b = lines[:, [3, 0, 1, 2]], lines
+            w3 = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+            parallel = np.any(np.abs(w3) < 1e-12, axis=1)
+            w3[parallel] = 1.0                        # placeholders: these markers keep their corners
+            xyz = np.ones(lines.shape)
+            xyz[..., 0] = (a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]) / w3
+            xyz[..., 1] = (a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]) / w3
+            uv, _ = cv2.projectPoints(xyz.reshape(-1, 1, 3), _ZERO3, _ZERO3, K, dist)
+            new = uv.reshape(-1, 4, 2)
+            moved = np.max(np.hypot(new[..., 0] - c0[mks, :, 0], new[..., 1] - c0[mks, :, 1]), axis=1)
+            good = ~parallel & np.all(np.isfinite(new), axis=(1, 2)) & (moved <= max_move[mks])
+            failed.update(mks[~good].tolist())
+            current[mks[good]] = new[good]
+        active = sorted(set(mk_of.tolist()) - failed)
+    result[active] = current[active]
+    return result
 
 
 def offset_edges(corners, offset_px: float) -> np.ndarray:
@@ -418,7 +466,7 @@ class MarkerFrontEnd:
         if self.corner_refinement == "edges":
             f = img.astype(np.float32)
             cam = self.camera
-            corners = np.array([_refine_edges(f, c, cam.K, cam.dist, 3, 0.5) for c in corners])
+            corners = _refine_edges_many(f, corners, cam.K, cam.dist, 3, 0.5)
             if self.edge_offset_px:
                 corners = np.array([offset_edges(c, self.edge_offset_px) for c in corners])
         return ids.reshape(-1).astype(int), corners
