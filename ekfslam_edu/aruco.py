@@ -335,6 +335,29 @@ def offset_edges(corners, offset_px: float) -> np.ndarray:
     return out
 
 
+def _offset_edges_many(corners, offset_px: float) -> np.ndarray:
+    """:func:`offset_edges` for ``(M, 4, 2)`` markers at once (the same arithmetic, one numpy call per step)."""
+    c = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
+    if offset_px == 0:
+        return c
+    centre = c.mean(axis=1, keepdims=True)
+    p, q = c, c[:, [1, 2, 3, 0]]
+    t = (q - p) / np.maximum(np.hypot(q[..., 0] - p[..., 0], q[..., 1] - p[..., 1]), 1e-12)[..., None]
+    n = np.stack([t[..., 1], -t[..., 0]], axis=-1)
+    mid = 0.5 * (p + q) - centre
+    n[mid[..., 0] * n[..., 0] + mid[..., 1] * n[..., 1] < 0] *= -1.0
+    pts = p + offset_px * n
+    # corner i lies on side i-1 (into it) and side i (out of it)
+    p1, t1, p2, t2 = pts[:, [3, 0, 1, 2]], t[:, [3, 0, 1, 2]], pts, t
+    den = t1[..., 0] * t2[..., 1] - t1[..., 1] * t2[..., 0]
+    parallel = np.any(np.abs(den) < 1e-9, axis=1)
+    den[parallel] = 1.0                                # placeholders: these markers stay as they are
+    s1 = ((p2[..., 0] - p1[..., 0]) * t2[..., 1] - (p2[..., 1] - p1[..., 1]) * t2[..., 0]) / den
+    out = p1 + s1[..., None] * t1
+    out[parallel] = c[parallel]
+    return out
+
+
 # ------------------------------------------------------------------ front end
 #: ``MarkerFrontEnd.corner_refinement`` → the ArUco detector's ``cornerRefinementMethod``; "edges" detects
 #: with no OpenCV refinement and then runs :func:`refine_corners_edges`.
@@ -468,7 +491,7 @@ class MarkerFrontEnd:
             cam = self.camera
             corners = _refine_edges_many(f, corners, cam.K, cam.dist, 3, 0.5)
             if self.edge_offset_px:
-                corners = np.array([offset_edges(c, self.edge_offset_px) for c in corners])
+                corners = _offset_edges_many(corners, self.edge_offset_px)
         return ids.reshape(-1).astype(int), corners
 
     def detect(self, image):
