@@ -244,7 +244,7 @@ def misread_run(run, fraction: float, seed: int = 0, gate_probability=None, qual
     A seeded ``fraction`` of all observations of ``run`` (its precomputed ``observations``) get a
     random other marker id (:func:`inject_misread_ids`); :class:`KnownAssociation` with
     ``gate_probability`` (``None``: no gate) and the landmark-quality rule ``quality`` (a
-    :class:`LandmarkQuality` or ``None``) then runs the whole run. A misread is *caught* when the
+    :class:`~ekfslam_edu.landmark_quality.LandmarkQuality` or ``None``) then runs the whole run. A misread is *caught* when the
     gate rejects it. One that is not caught either updates the wrong landmark or, if its wrong id is
     not mapped yet, founds a landmark at the wrong place (later re-observations of that id are then
     compared against it).

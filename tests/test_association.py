@@ -195,6 +195,13 @@ def test_geometric_rules_check_their_parameters(kwargs, word):
             cls(**kwargs)
 
 
+def test_chi2_threshold_is_scipys_quantile():
+    from scipy.stats import chi2
+    for p in (0.5, 0.9, 0.99, 1 - 1e-6):
+        for dof in (1, 2, 4, 10):
+            assert C.chi2_threshold(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=1e-12)
+
+
 def test_other_parameter_checks():
     with pytest.raises(ValueError, match="joint_probability"):
         A.JCBB(joint_probability=1.0)
