@@ -1,9 +1,10 @@
-"""Checks for notebook 03 (from an ArUco detection to a range-bearing observation, eq. 9 and 10).
+"""Checks for notebook 03 (from an ArUco detection to a range-bearing observation: the range and bearing from T_rm, unnumbered in the article between eq. 8
+and eq. 10, and eq. 10).
 
 Two exercises:
 
 - ``marker_range_bearing(T_rc, rvec, tvec) -> (r, phi)``: OpenCV's PnP pose of a marker (``rvec``,
-  ``tvec`` as ``cv2.solvePnP`` returns them, shape (3, 1)) → ``T_cm`` → ``T_rm = T_rc T_cm`` → eq. 9.
+  ``tvec`` as ``cv2.solvePnP`` returns them, shape (3, 1)) → ``T_cm`` → ``T_rm = T_rc T_cm`` → ``r = √(x²+y²)``, ``φ = atan2(y, x)``.
   Compared with :func:`ekfslam_edu.geometry.se3_from_rvec_tvec`, :func:`ekfslam_edu.geometry.se3_compose`
   and :func:`ekfslam_edu.measurement.range_bearing` (what :class:`ekfslam_edu.aruco.MarkerFrontEnd` does).
 - ``measurement_noise(r, phi, k_r, k_phi, sigma_r_min, sigma_phi_min) -> Q``: eq. 10 with floors,
@@ -24,7 +25,8 @@ from ekfslam_edu.camera import mount_transform
 
 
 def reference_range_bearing(T_rc, rvec, tvec):
-    """The package's answer: ``T_rm = T_rc T_cm``, then eq. 9 on its translation (x, y)."""
+    """The package's answer: ``T_rm = T_rc T_cm``, then ``r = √(x²+y²)``, ``φ = atan2(y, x)`` of its translation (x, y)
+    (unnumbered in the article, between eq. 8 and eq. 10)."""
     T_rm = se3_compose(T_rc, se3_from_rvec_tvec(rvec, tvec))
     return np.array(measurement.range_bearing(T_rm[0, 3], T_rm[1, 3]))
 
@@ -64,9 +66,9 @@ def _hints(T_rc, rvec, tvec, expected):
         (_rb(*inverse_mount[:2, 3]), "you used T_cr = T_rc⁻¹; T_rc maps camera-frame points into the robot frame, "
                                      "so T_rm = T_rc T_cm"),
         (_rb(t[0], t[1]), "tvec is in the camera's optical frame (x right, y down, z forward): transform it "
-                          "into the robot frame with T_rc before eq. 9"),
+                          "into the robot frame with T_rc before taking r and φ"),
         (np.array([np.linalg.norm(t), expected[1]]),
-         "r is the distance from the camera (‖t_cm‖, a slant range through the air); eq. 9 wants the robot-frame "
+         "r is the distance from the camera (‖t_cm‖, a slant range through the air); the range wanted is the robot-frame "
          "floor distance √(x²+y²) of T_rm"),
         (np.array([expected[0], math.atan2(T_rm[0, 3], T_rm[1, 3])]), "atan2 takes (y, x): φ = atan2(y, x)"),
         (np.array([expected[0], math.degrees(expected[1])]), "φ must be in radians"),
@@ -76,7 +78,7 @@ def _hints(T_rc, rvec, tvec, expected):
 
 @exercise("marker_range_bearing")
 def check_marker_range_bearing(func) -> None:
-    """Check ``func(T_rc, rvec, tvec) -> (r, phi)`` on seeded PnP results (eq. 9)."""
+    """Check ``func(T_rc, rvec, tvec) -> (r, phi)`` on seeded PnP results (range and bearing of T_rm)."""
     cases = pnp_cases()
     for T_rc, rvec, tvec in cases:
         expected = reference_range_bearing(T_rc, rvec, tvec)
@@ -90,8 +92,8 @@ def check_marker_range_bearing(func) -> None:
             got = np.array([float(np.squeeze(out[0])), float(np.squeeze(out[1]))])
         except (TypeError, ValueError) as exc:
             raise ExerciseFailed(f"marker_range_bearing must return two numbers (r, phi): {exc}") from exc
-        compare(got, expected, "(r, φ) (eq. 9)", inputs, _hints(T_rc, rvec, tvec, expected), atol=1e-9)
-    passed(f"marker_range_bearing: T_rm = T_rc T_cm, then eq. 9, on {len(cases)} seeded PnP poses")
+        compare(got, expected, "(r, φ) of T_rm", inputs, _hints(T_rc, rvec, tvec, expected), atol=1e-9)
+    passed(f"marker_range_bearing: T_rm = T_rc T_cm, then r = √(x²+y²), φ = atan2(y, x), on {len(cases)} seeded PnP poses")
 
 
 # ------------------------------------------------------------------ eq. 10 with floors
