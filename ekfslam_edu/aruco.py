@@ -171,8 +171,9 @@ def _tls_lines(x, y, seg, starts, counts):
     return mx, my, -np.sin(t), np.cos(t), dx, dy
 
 
-def _refine_edges_many(img, corners, K, dist, iterations, step):
-    """:func:`refine_corners_edges` for all ``(M, 4, 2)`` markers of one image at once.
+def _refine_edges_many(img, corners, K, dist, iterations, step, image_of=None):
+    """:func:`refine_corners_edges` for all ``(M, 4, 2)`` markers of one image at once — or of several:
+    then ``img`` is a sequence of images and ``image_of`` (M,) the index of each marker's image.
 
     The arithmetic of one marker at a time, with each numpy and OpenCV call made once per iteration
     for every side of every marker still being refined (one ``cv2.remap``, one ``cv2.undistortPoints``,
@@ -235,7 +236,15 @@ def _refine_edges_many(img, corners, K, dist, iterations, step):
         mapx, mapy = np.empty(s.shape, np.float32), np.empty(s.shape, np.float32)
         np.add(ex[:, None], s * nx[:, None], out=mapx)
         np.add(ey[:, None], s * ny[:, None], out=mapy)
-        prof = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        if image_of is None:
+            prof = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        else:                                                         # each image samples its own rows
+            prof = np.empty(mapx.shape, np.float32)
+            row_img = image_of[np.repeat(mk_of, num)]
+            for k in np.unique(row_img).tolist():
+                rows = row_img == k
+                prof[rows] = cv2.remap(img[k], mapx[rows], mapy[rows], cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_REPLICATE)
         # the edge on every profile: centroid of the positive derivative within the profile's own samples
         ws = np.empty(u.size, dtype=np.float32)
         off = np.empty(u.size)
@@ -482,17 +491,33 @@ class MarkerFrontEnd:
 
     def refine(self, found: Candidates):
         """Sub-pixel corners of :meth:`find`'s candidates: ``(ids (K,) int, corners (K, 4, 2) float)``."""
-        img, ids, corners = found
-        if ids is None or len(ids) == 0:
-            return np.zeros(0, dtype=int), np.zeros((0, 4, 2))
-        corners = np.array(corners, dtype=float).reshape(-1, 4, 2)
-        if self.corner_refinement == "edges":
-            f = img.astype(np.float32)
+        return self.refine_many([found])[0]
+
+    def refine_many(self, founds) -> list:
+        """:meth:`refine` for several frames' candidates at once: the markers of all of them are refined
+        together (the per-call overhead of the refinement is shared), with the same corners."""
+        out, images, image_of, raw = [], [], [], []
+        for img, ids, corners in founds:
+            if ids is None or len(ids) == 0:
+                out.append((np.zeros(0, dtype=int), np.zeros((0, 4, 2))))
+                continue
+            c = np.array(corners, dtype=float).reshape(-1, 4, 2)
+            out.append((ids.reshape(-1).astype(int), c))
+            if self.corner_refinement == "edges":
+                image_of += [len(images)] * len(c)
+                images.append(img.astype(np.float32))
+                raw.append(c)
+        if raw:
             cam = self.camera
-            corners = _refine_edges_many(f, corners, cam.K, cam.dist, 3, 0.5)
+            refined = _refine_edges_many(images, np.concatenate(raw), cam.K, cam.dist, 3, 0.5,
+                                         image_of=np.array(image_of))
             if self.edge_offset_px:
-                corners = _offset_edges_many(corners, self.edge_offset_px)
-        return ids.reshape(-1).astype(int), corners
+                refined = _offset_edges_many(refined, self.edge_offset_px)
+            a = 0
+            for k, (ids, c) in enumerate(out):
+                if len(ids):
+                    out[k], a = (ids, refined[a:a + len(c)]), a + len(c)
+        return out
 
     def detect(self, image):
         """ArUco detection with sub-pixel corners: ``(ids (K,) int, corners (K, 4, 2) float)``."""
@@ -545,7 +570,13 @@ class MarkerFrontEnd:
 
     def process_found(self, found: Candidates) -> list[Observation]:
         """:meth:`process` from :meth:`find`'s candidates (refinement, pose, rejection rule, duplicates)."""
-        ids, corners = self.refine(found)
+        return self.process_found_many([found])[0]
+
+    def process_found_many(self, founds) -> list[list[Observation]]:
+        """:meth:`process_found` for several frames at once (their corners refined together)."""
+        return [self._observations(ids, corners) for ids, corners in self.refine_many(founds)]
+
+    def _observations(self, ids, corners) -> list[Observation]:
         out, seen, dup = [], set(), set()
         for mp in (self.pose(i, c) for i, c in zip(ids, corners, strict=True)):
             if mp.marker_id in seen:

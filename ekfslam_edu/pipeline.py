@@ -89,6 +89,33 @@ def _found_ahead(run, fe, ahead: int = 3):
                 f.cancel()
 
 
+#: frames whose corners are refined together (MarkerFrontEnd.process_found_many): sharing the refinement's
+#: per-call overhead halves the front end's time on the bundled run; the reading thread keeps twice as many ready
+REFINE_BATCH = 8
+
+
+def _observed_in_batches(fe, found, batch: int = REFINE_BATCH):
+    """The observations of each frame that ``found`` yields, in order, ``batch`` frames refined at a time.
+
+    A frame that cannot be read raises its ``ValueError`` after the frames before it were yielded, as
+    it would one frame at a time.
+    """
+    while True:
+        chunk, error = [], None
+        try:
+            while len(chunk) < batch:
+                chunk.append(next(found))
+        except StopIteration:
+            pass
+        except ValueError as exc:
+            error = exc
+        yield from fe.process_found_many(chunk)
+        if error is not None:
+            raise error
+        if len(chunk) < batch:
+            return
+
+
 def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs=None,
              front_end=None, record_covariances: bool = False, association=None) -> SlamResult:
     """EKF-SLAM over a whole run.
@@ -122,8 +149,9 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     if use_frames:
         from ekfslam_edu.aruco import MarkerFrontEnd
         fe = front_end or MarkerFrontEnd.from_run(run)
-        frames = _found_ahead(run, fe) if run.n_frames else None
-        get_obs = lambda k: fe.process_found(next(frames))  # noqa: E731  (frames come in order)
+        frames = _found_ahead(run, fe, ahead=2 * REFINE_BATCH) if run.n_frames else None
+        observed = _observed_in_batches(fe, frames) if frames is not None else None
+        get_obs = lambda k: next(observed)  # noqa: E731  (frames come in order)
     else:
         frames = None
         get_obs = run.observations.for_frame
@@ -173,6 +201,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
         if bar is not None:
             bar.close()
         if frames is not None:
+            observed.close()
             frames.close()           # stops the reading thread at once on an error or Ctrl-C
     if association is not None:
         association.finish(slam)     # landmarks still provisional never made it into the map
