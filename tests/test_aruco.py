@@ -141,3 +141,28 @@ def test_front_end_thresholds_are_validated(scene, name, value):
     kwargs = {"marker_length": cfg.marker_length, name: value}
     with pytest.raises(ValueError, match=name):
         aruco.MarkerFrontEnd(cam, dictionary=cfg.dictionary, **kwargs)
+
+
+def test_frames_refined_together_give_each_frame_its_own_corners(scene):
+    """refine_many shares one refinement among several frames' markers: every frame gets the corners it
+    gets alone, and each marker the corners refine_corners_edges gives it by itself."""
+    cfg, cam, markers, renderer, img = scene
+    fe = aruco.MarkerFrontEnd(cam, cfg.marker_length, cfg.dictionary)
+    other = renderer.render((0.2, 0.1, -0.3), v=0.25, omega=0.2, rng=np.random.default_rng(7))
+    blank = np.full_like(img, 200)
+    founds = [fe.find(im) for im in (img, blank, other, img)]
+    together = fe.refine_many(founds)
+    assert [len(ids) for ids, _ in together] == [len(fe.refine(f)[0]) for f in founds]
+    assert len(together[0][0]) == 3 and len(together[1][0]) == 0 and len(together[2][0]) > 0
+    for found, (ids, corners) in zip(founds, together, strict=True):
+        ids_alone, corners_alone = fe.refine(found)
+        np.testing.assert_array_equal(ids, ids_alone)
+        np.testing.assert_allclose(corners, corners_alone, rtol=0, atol=1e-9)
+        grey = found.image.astype(np.float32)
+        raw = np.array(found.corners, dtype=float).reshape(-1, 4, 2) if len(ids) else np.zeros((0, 4, 2))
+        for c_raw, c in zip(raw, corners, strict=True):
+            single = aruco.refine_corners_edges(grey, c_raw, cam.K, cam.dist)
+            np.testing.assert_allclose(c, aruco.offset_edges(single, fe.edge_offset_px), rtol=0, atol=1e-9)
+    for obs, obs_alone in zip(fe.process_found_many(founds), [fe.process_found(f) for f in founds], strict=True):
+        assert [o.marker_id for o in obs] == [o.marker_id for o in obs_alone]
+        np.testing.assert_allclose([(o.r, o.phi) for o in obs], [(o.r, o.phi) for o in obs_alone], rtol=0, atol=1e-9)
