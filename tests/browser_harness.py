@@ -211,7 +211,7 @@ class JupyterServer:
         q = f"{query}&" if query else ""
         return f"{self.base_url}/{path.lstrip('/')}?{q}token={self.token}"
 
-    def __enter__(self) -> "JupyterServer":
+    def __enter__(self) -> JupyterServer:
         try:
             self.start()
         except BaseException:
