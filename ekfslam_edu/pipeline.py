@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ekfslam_edu import association as assoc
@@ -71,22 +72,30 @@ def _found_ahead(run, fe, ahead: int = 3):
     """Frames ``0, 1, …`` decoded and run through ``fe.find`` (OpenCV only) on a second thread, ``ahead``
     frames in advance, while the caller refines corners and runs the filter: image decoding and ArUco
     detection release the GIL, so on two cores they cost no wall time. Yields in frame order; a frame
-    that cannot be read raises its ``ValueError`` when its turn comes."""
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        def find(k):
-            return fe.find(run.frame(k))
-        pending = deque(pool.submit(find, k) for k in range(min(ahead, run.n_frames)))
-        nxt = len(pending)
-        try:
-            while pending:
-                found = pending.popleft().result()
-                if nxt < run.n_frames:
-                    pending.append(pool.submit(find, nxt))
-                    nxt += 1
-                yield found
-        finally:
-            for f in pending:
-                f.cancel()
+    that cannot be read raises its ``ValueError`` when its turn comes.
+
+    Meanwhile OpenCV runs single-threaded (restored afterwards): its own worker threads would only take the
+    second core from this thread's work, and cost a third more CPU per frame (1.8 → 2.5 ms on the bundled run)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            def find(k):
+                return fe.find(run.frame(k))
+            pending = deque(pool.submit(find, k) for k in range(min(ahead, run.n_frames)))
+            nxt = len(pending)
+            try:
+                while pending:
+                    found = pending.popleft().result()
+                    if nxt < run.n_frames:
+                        pending.append(pool.submit(find, nxt))
+                        nxt += 1
+                    yield found
+            finally:
+                for f in pending:
+                    f.cancel()
+    finally:
+        cv2.setNumThreads(threads)
 
 
 #: frames whose corners are refined together (MarkerFrontEnd.process_found_many): sharing the refinement's
