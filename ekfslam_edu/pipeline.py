@@ -19,8 +19,10 @@ an unreadable frame found during the run — into one ``error: <file or argument
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -68,20 +70,27 @@ class SlamResult:
         return np.array([u.nis for _, u in self.updates if u.nis is not None], dtype=float)
 
 
-def _found_ahead(run, fe, ahead: int = 3):
-    """Frames ``0, 1, …`` decoded and run through ``fe.find`` (OpenCV only) on a second thread, ``ahead``
-    frames in advance, while the caller refines corners and runs the filter: image decoding and ArUco
-    detection release the GIL, so on two cores they cost no wall time. Yields in frame order; a frame
-    that cannot be read raises its ``ValueError`` when its turn comes.
+def _found_ahead(run, fe, ahead: int = 3, workers: int = 2):
+    """Frames ``0, 1, …`` decoded and run through ``fe.find`` (OpenCV only) on ``workers`` other threads,
+    ``ahead`` frames in advance, while the caller refines corners and runs the filter: image decoding and
+    ArUco detection release the GIL, so they run beside it. Yields in frame order; a frame that cannot be
+    read raises its ``ValueError`` when its turn comes.
 
-    Meanwhile OpenCV runs single-threaded (restored afterwards): its own worker threads would only take the
-    second core from this thread's work, and cost a third more CPU per frame (1.8 → 2.5 ms on the bundled run)."""
+    Each reading thread has its own copy of the front end (its own detector). Meanwhile OpenCV runs
+    single-threaded (restored afterwards): its own worker threads cost a third more CPU per frame
+    (1.8 → 2.5 ms on the bundled run) and took the cores from this work. Two readers, not one: with one,
+    the caller waited for frames for ~0.7 s of the bundled run's 4 s."""
+    local = threading.local()
+
+    def find(k):
+        if not hasattr(local, "fe"):
+            local.fe = dataclasses.replace(fe)
+        return local.fe.find(run.frame(k))
+
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            def find(k):
-                return fe.find(run.frame(k))
+        with ThreadPoolExecutor(max_workers=workers) as pool:
             pending = deque(pool.submit(find, k) for k in range(min(ahead, run.n_frames)))
             nxt = len(pending)
             try:
