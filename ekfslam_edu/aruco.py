@@ -48,8 +48,9 @@ edges         +0.00   −0.00   −0.01   −0.03   +0.01   +0.03   +0.25   +0.0
 +0.4 to +1.5 cm at 1.25–1.5 m; ``none`` is worse (+2.2 cm at 1.25 m). ``apriltag`` is unbiased too
 (it also fits lines to the edges) but takes 46 ms a frame (over a minute for the run) and detects
 fewer far markers; with ``aprilTagQuadDecimate`` 1.5–2 it is fast but loses more. ``edges`` costs
-~0.8 ms a marker, ~1.7 ms a frame on top of the detector (about 2.5 s of the whole ``run`` from frames, which
-takes ~8 s on 2 cores; it was ~3 ms a marker and ~15 s before the per-side numpy calls were batched).
+~0.85 ms a marker refined one frame at a time and ~0.45 ms when :meth:`MarkerFrontEnd.refine_many` refines 8
+frames together, as ``run`` does (1.3 s of CPU for the bundled run's 3041 markers; it was ~3 ms a marker
+before the per-side numpy calls were batched).
 
 Measured on the bundled run ``data/room`` with the defaults (:func:`ekfslam_edu.accuracy.detection_report`; table in
 ``data/README.md``): the detection rate of markers wholly inside the frame is unchanged by the corner
@@ -123,7 +124,7 @@ def refine_corners_edges(image, corners, K, dist, iterations: int = 3, step: flo
     unchanged if a side has too few edge points or a corner would move more than max(3 px, 15 % of
     the mean side).
 
-    Cost: about 0.8 ms per marker (3 iterations; ~1 ms one marker at a time). The side geometry is
+    Cost: about 1 ms per marker alone (3 iterations); 0.45 ms when 8 frames' markers are refined together. The side geometry is
     scalar Python; the sides' profiles are sampled by one ``cv2.remap`` and their edge points undistorted
     by one ``cv2.undistortPoints`` per iteration, each line's normal is the closed-form minor eigenvector
     of its 2x2 scatter matrix (:func:`_tls_lines`), and the medians come from one sort —
@@ -526,7 +527,7 @@ class MarkerFrontEnd:
     def pose(self, marker_id: int, corners) -> MarkerPose:
         """Pose of one detected marker with the rejection rule applied."""
         c = np.asarray(corners, dtype=float).reshape(4, 2)
-        d = c - np.roll(c, -1, axis=0)
+        d = c - c[[1, 2, 3, 0]]                   # each side (np.roll without its overhead)
         if math.sqrt(float(np.min(np.einsum("ij,ij->i", d, d)))) < self.min_side_px:
             return MarkerPose(int(marker_id), c, None, float("nan"), False, "too small")
         n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
