@@ -172,8 +172,35 @@ def _tls_lines(x, y, seg, starts, counts):
     return mx, my, -np.sin(t), np.cos(t), dx, dy
 
 
+def _crops(images, image_of, c0, reach):
+    """Each image as float32, cut to where its markers' profiles can sample, and the cuts' origins.
+
+    A profile sample lies within ``h + step`` (≤ 3 px + step) of a side whose corners stay within
+    ``max_move`` of the detector's ``c0``; ``reach`` (per marker) adds 2 px for the bilinear neighbour. The
+    cut is clipped to the image, so border replication happens where it did on the whole image; the maps
+    are shifted by the cut's integer origin, exact in float32, so ``cv2.remap`` reads the same pixels with
+    the same weights. Converting the cut instead of the whole frame saves most of the conversion.
+    """
+    crops, origin = [], []
+    for k, im in enumerate(images):
+        mine = image_of == k
+        x0 = y0 = 0
+        crop = im
+        if mine.any():
+            pad = float(reach[mine].max())
+            xs, ys = c0[mine, :, 0], c0[mine, :, 1]
+            cx0, cy0 = max(0, math.floor(float(xs.min()) - pad)), max(0, math.floor(float(ys.min()) - pad))
+            cx1 = min(im.shape[1], math.ceil(float(xs.max()) + pad) + 1)
+            cy1 = min(im.shape[0], math.ceil(float(ys.max()) + pad) + 1)
+            if cx1 - cx0 >= 2 and cy1 - cy0 >= 2:                  # else: corners off the image, keep it whole
+                x0, y0, crop = cx0, cy0, im[cy0:cy1, cx0:cx1]
+        crops.append(crop.astype(np.float32, copy=False))
+        origin.append((x0, y0))
+    return crops, np.array(origin, dtype=np.float32)
+
+
 def _refine_edges_many(img, corners, K, dist, iterations, step, image_of=None):
-    """:func:`refine_corners_edges` for all ``(M, 4, 2)`` markers of one image at once — or of several:
+    """:func:`refine_corners_edges` for all ``(M, 4, 2)`` markers of one grey image at once — or of several:
     then ``img`` is a sequence of images and ``image_of`` (M,) the index of each marker's image.
 
     The arithmetic of one marker at a time, with each numpy and OpenCV call made once per iteration
@@ -187,6 +214,9 @@ def _refine_edges_many(img, corners, K, dist, iterations, step, image_of=None):
     # 1/sin(angle) times the short side's correction: allow moves up to 3 px or 15 % of a side
     max_move = np.array([max(3.0, 0.15 * sum(math.hypot(c[i][0] - c[i - 1][0], c[i][1] - c[i - 1][1])
                                              for i in range(4)) / 4.0) for c in c0.tolist()])
+    images = [img] if image_of is None else img
+    image_of = np.zeros(c0.shape[0], np.intp) if image_of is None else np.asarray(image_of)
+    crops, origin = _crops(images, image_of, c0, max_move + 3.0 + step + 2.0)
     result, current = c0.copy(), c0.copy()
     active = list(range(c0.shape[0]))           # markers still being refined; the others keep c0
     for _ in range(iterations):
@@ -237,14 +267,16 @@ def _refine_edges_many(img, corners, K, dist, iterations, step, image_of=None):
         mapx, mapy = np.empty(s.shape, np.float32), np.empty(s.shape, np.float32)
         np.add(ex[:, None], s * nx[:, None], out=mapx)
         np.add(ey[:, None], s * ny[:, None], out=mapy)
-        if image_of is None:
-            prof = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        row_img = image_of[np.repeat(mk_of, num)]
+        mapx -= origin[row_img, 0, None]                              # into each crop: exact in float32
+        mapy -= origin[row_img, 1, None]
+        if len(crops) == 1:
+            prof = cv2.remap(crops[0], mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         else:                                                         # each image samples its own rows
             prof = np.empty(mapx.shape, np.float32)
-            row_img = image_of[np.repeat(mk_of, num)]
             for k in np.unique(row_img).tolist():
                 rows = row_img == k
-                prof[rows] = cv2.remap(img[k], mapx[rows], mapy[rows], cv2.INTER_LINEAR,
+                prof[rows] = cv2.remap(crops[k], mapx[rows], mapy[rows], cv2.INTER_LINEAR,
                                        borderMode=cv2.BORDER_REPLICATE)
         # the edge on every profile: centroid of the positive derivative within the profile's own samples
         ws = np.empty(u.size, dtype=np.float32)
@@ -506,7 +538,7 @@ class MarkerFrontEnd:
             out.append((ids.reshape(-1).astype(int), c))
             if self.corner_refinement == "edges":
                 image_of += [len(images)] * len(c)
-                images.append(img.astype(np.float32))
+                images.append(img)                  # converted to float32 where the markers are
                 raw.append(c)
         if raw:
             cam = self.camera
