@@ -48,7 +48,11 @@ def chi2_gate_2dof(probability: float) -> float:
 
 
 def _finite(*arrays) -> bool:
-    return all(np.isfinite(a).all() for a in arrays)
+    # logical_and.reduce is what ndarray.all() calls, without its Python-level wrapper (run on every step)
+    for a in arrays:
+        if not np.logical_and.reduce(np.isfinite(a), axis=None):
+            return False
+    return True
 
 
 class EKFSLAM:
