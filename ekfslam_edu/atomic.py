@@ -20,16 +20,23 @@ def _temp_sibling(path: Path, suffix: str = "") -> Path:
     return Path(name)
 
 
-def write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary sibling, then ``os.replace``)."""
-    path = Path(path)
-    tmp = _temp_sibling(path)
+@contextlib.contextmanager
+def _replacing(path: Path, suffix: str = ""):
+    """Yield a temporary sibling of ``path``; rename it onto ``path`` when the block succeeds, else remove it."""
+    tmp = _temp_sibling(path, suffix)
     try:
-        tmp.write_bytes(data)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary sibling, then ``os.replace``)."""
+    path = Path(path)
+    with _replacing(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 
@@ -41,13 +48,8 @@ def write_text(path, text: str) -> Path:
 def savefig(fig, path, **kwargs) -> Path:
     """``fig.savefig(path, **kwargs)`` atomically (the format is taken from ``path``'s suffix)."""
     path = Path(path)
-    tmp = _temp_sibling(path, path.suffix)
-    try:
+    with _replacing(path, path.suffix) as tmp:
         fig.savefig(tmp, format=path.suffix.lstrip(".") or None, **kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 
@@ -68,6 +70,18 @@ def writable_dir(path, name: str) -> Path:
     return path
 
 
+def writable_file(path, name: str) -> Path:
+    """Check that a file can be written at ``path`` (its folder is created if needed), before any work.
+
+    Raises ``ValueError("<name>: ...")`` when ``path`` names a directory or its folder is not writable.
+    """
+    path = Path(path)
+    if path.is_dir() or path.name == "":
+        raise ValueError(f"{name}: {path} is a directory, expected a file name")
+    writable_dir(path.parent, name)
+    return path
+
+
 @contextlib.contextmanager
 def replace_directory(path, force: bool = False, name: str = "--out"):
     """Build a folder in a temporary sibling and put it in place of ``path`` whole, when complete.
@@ -84,6 +98,9 @@ def replace_directory(path, force: bool = False, name: str = "--out"):
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)           # mkdtemp makes it private (0700); the finished folder is an ordinary one
     except OSError as e:
         raise ValueError(f"{name}: cannot create {path} ({e.strerror or e})") from None
     try:

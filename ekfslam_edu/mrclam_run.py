@@ -281,33 +281,15 @@ def main(folder, robot: int = 1, json_path=None, out="artifacts", noise_path=Non
     JSON are written atomically and only after the run succeeded (errors propagate to the caller)."""
     out = atomic.writable_dir(out, "--out")
     if json_path is not None:
-        json_path = Path(json_path)
-        if json_path.is_dir() or json_path.name == "":
-            raise ValueError(f"--json: {json_path} is a directory, expected a file name")
-        atomic.writable_dir(json_path.parent, "--json")
+        json_path = atomic.writable_file(json_path, "--json")
     rb = mrclam.load_robot(folder, robot)
     noise = dict(UNTUNED_NOISE) if untuned else load_noise(noise_path)
     if gate is not None:                        # --gate P overrides the noise file's gate
         noise["gate_probability"] = float(gate)
     result = run_mrclam(rb, noise=noise, progress=progress, association=association)
-    summary = summarize(result)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(8, 7))
-    try:
-        plot_result(result, ax=ax)
-        fig_path = atomic.savefig(fig, out / f"run_{rb.folder.name}_robot{rb.robot}.png", dpi=120,
-                                  bbox_inches="tight")
-    finally:
-        plt.close(fig)
-    if json_path is not None:
-        atomic.write_text(json_path, json.dumps(summary, indent=2) + "\n")
-    print(format_summary(summary))
-    print(f"figure:            {fig_path}")
-    if json_path is not None:
-        print(f"summary:           {json_path}")
-    return 0
+    from ekfslam_edu.pipeline import write_outputs   # pipeline dispatches here: import late
+    return write_outputs(lambda ax: plot_result(result, ax=ax), out / f"run_{rb.folder.name}_robot{rb.robot}.png",
+                         summarize(result), json_path, format_summary)
 
 
 def add_arguments(p) -> None:

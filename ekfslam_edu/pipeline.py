@@ -358,12 +358,7 @@ def _main(argv) -> int:
                                progress=not a.no_progress, association=association)
     # every argument is checked before the run: where the figure and the JSON will go
     out = atomic.writable_dir(a.out, "--out")
-    json_path = None
-    if a.json is not None:
-        json_path = Path(a.json)
-        if json_path.is_dir() or json_path.name == "":
-            raise ValueError(f"--json: {a.json} is a directory, expected a file name")
-        atomic.writable_dir(json_path.parent, "--json")
+    json_path = None if a.json is None else atomic.writable_file(a.json, "--json")
     run = load_run(a.path)
     if a.observations and len(run.observations) == 0:
         raise ValueError(f"{run.path / 'observations.csv'}: holds no observations (run without --observations "
@@ -372,19 +367,27 @@ def _main(argv) -> int:
     kw = {} if a.gate is None or a.association != "known" else {"gate_probability": a.gate}
     result = run_slam(run, use_frames=not a.observations, progress=not a.no_progress, filter_kwargs=kw,
                       association=association)
-    summary = summarize(result, run)
+    return write_outputs(lambda ax: plot_result(result, run, ax=ax), out / f"run_{run.name}.png",
+                         summarize(result, run), json_path, format_summary)
+
+
+def write_outputs(draw, figure_path, summary: dict, json_path, format_lines) -> int:
+    """What every ``run`` ends with: the figure (``draw(ax)``), the ``--json`` summary, the printed lines.
+
+    Both files are written atomically and only now, after the run succeeded.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(8, 7))
     try:
-        plot_result(result, run, ax=ax)
-        fig_path = atomic.savefig(fig, out / f"run_{run.name}.png", dpi=120, bbox_inches="tight")
+        draw(ax)
+        fig_path = atomic.savefig(fig, figure_path, dpi=120, bbox_inches="tight")
     finally:
         plt.close(fig)
     if json_path is not None:
         atomic.write_text(json_path, json.dumps(summary, indent=2) + "\n")
-    print(format_summary(summary))
+    print(format_lines(summary))
     print(f"figure:            {fig_path}")
     if json_path is not None:
         print(f"summary:           {json_path}")

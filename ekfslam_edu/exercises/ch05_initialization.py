@@ -78,16 +78,22 @@ def _reference_augment(mean, cov, r, phi, Q):
     return f.mean, f.cov
 
 
+def _random_case(n_lm: int, rng):
+    """A seeded state with ``n_lm`` landmarks, an observation ``(r, φ)`` and its ``Q``: the checks' inputs."""
+    cov = random_state_cov(n_lm, rng) * 0.1
+    mean = np.concatenate([[*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)], rng.uniform(-3, 3, 2 * n_lm)])
+    r, phi = float(rng.uniform(0.5, 2.5)), float(rng.uniform(-1, 1))
+    Q = np.diag([(0.05 * r) ** 2, 0.02 ** 2])
+    return mean, cov, r, phi, Q
+
+
 @exercise("augment")
 def check_augment(func) -> None:
     """Check ``func(mean, cov, r, phi, Q) -> (mean, cov)`` (eq. 17-20) against the textbook filter."""
     rng = np.random.default_rng(506)
     count = 0
     for n_lm in (0, 1, 4):
-        cov = random_state_cov(n_lm, rng) * 0.1
-        mean = np.concatenate([[*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)], rng.uniform(-3, 3, 2 * n_lm)])
-        r, phi = float(rng.uniform(0.5, 2.5)), float(rng.uniform(-1, 1))
-        Q = np.diag([(0.05 * r) ** 2, 0.02 ** 2])
+        mean, cov, r, phi, Q = _random_case(n_lm, rng)
         n = mean.size
         inputs = f"a {n}-dim state, z=({r:.3f}, {phi:.3f})"
         new_mean, new_cov = unpack(call(func, mean.copy(), cov.copy(), r, phi, Q.copy(), name="augment"), 2,
@@ -156,10 +162,7 @@ def check_large_prior_init(func) -> None:
     rng = np.random.default_rng(507)
     count = 0
     for n_lm in (0, 1, 3):
-        cov = random_state_cov(n_lm, rng) * 0.1
-        mean = np.concatenate([[*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)], rng.uniform(-3, 3, 2 * n_lm)])
-        r, phi = float(rng.uniform(0.5, 2.5)), float(rng.uniform(-1, 1))
-        Q = np.diag([(0.05 * r) ** 2, 0.02 ** 2])
+        mean, cov, r, phi, Q = _random_case(n_lm, rng)
         prior_var = 10.0 ** float(rng.uniform(0, 2))
         n = mean.size
         inputs = f"a {n}-dim state, z=({r:.3f}, {phi:.3f}), prior_var={prior_var:.3g}"
