@@ -1,8 +1,9 @@
 """Accuracy and consistency: RMSE, NEES, NIS, χ² bounds and the consistency horizon (Bar-Shalom et al., ch. 5.4).
 
-The χ² distribution comes from SciPy's special functions (``scipy.special.chdtr`` and
-``gammaincinv``: exactly the numbers of :data:`scipy.stats.chi2`, without the second of importing
-``scipy.stats`` that every command would pay).
+The χ² distribution comes from SciPy's special functions (``scipy.special.chdtr``, and ``gammaincinv``
+through :func:`ekfslam_edu.compatibility.chi2_threshold`, the one place the quantile is written): exactly
+the numbers of :data:`scipy.stats.chi2`, without the second of importing ``scipy.stats`` that every
+command would pay.
 """
 
 from __future__ import annotations
@@ -10,8 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import chdtr, gammaincinv
+from scipy.special import chdtr
 
+from ekfslam_edu.compatibility import chi2_threshold
 from ekfslam_edu.geometry import wrap_angle
 
 
@@ -103,7 +105,7 @@ def chi2_ppf(probability: float, dof: float) -> float:
         raise ValueError(f"probability must lie in (0, 1), got {probability}")
     if not dof > 0:
         raise ValueError(f"dof must be > 0, got {dof}")
-    return float(2.0 * gammaincinv(0.5 * dof, probability))      # = scipy.stats.chi2.ppf
+    return chi2_threshold(probability, dof)      # the filter's gate quantile, checked here
 
 
 def chi2_bounds(dof: int, runs: int = 1, confidence: float = 0.95) -> tuple[float, float]:
