@@ -15,8 +15,9 @@ import pytest
 
 from ekfslam_edu import exercises
 from ekfslam_edu.__main__ import main
-from ekfslam_edu.course import grade, references, student_edition
-from ekfslam_edu.course.student_edition import BEGIN, END
+from ekfslam_edu.course import references
+from ekfslam_edu.instructor import grade, student_edition
+from ekfslam_edu.instructor.student_edition import BEGIN, END
 from ekfslam_edu.exercises import ExerciseFailed, ch04_update
 from ekfslam_edu.models import measurement
 

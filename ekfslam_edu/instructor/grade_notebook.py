@@ -1,7 +1,7 @@
 """Grade one learner's notebook: execute it, take the learner's functions out, check them in a clean process.
 
-``python -m ekfslam_edu.course.grade_notebook SPEC.json RESULT.json`` is what ``grade`` runs once per learner
-(see :mod:`ekfslam_edu.course.grade`). The exercises are found in the instructor notebook
+``python -m ekfslam_edu.instructor.grade_notebook SPEC.json RESULT.json`` is what ``grade`` runs once per learner
+(see :mod:`ekfslam_edu.instructor.grade`). The exercises are found in the instructor notebook
 (:func:`find_exercises`: a function whose body holds a solution block, and the ``chNN_….check_…(name)``
 call in the same cell). The learner's notebook runs in a Jupyter kernel (nbclient) up to the last cell that
 defines one of those functions, under one time limit for the whole notebook; then the kernel pickles the
@@ -42,7 +42,8 @@ try:                   # the instructor's tools (requirements-test.txt), not in 
 except ImportError as exc:  # pragma: no cover - only in a learners' environment; `grade` says so in one line
     MISSING = exc
 
-from ekfslam_edu.course import references, student_edition
+from ekfslam_edu.course import references
+from ekfslam_edu.instructor import student_edition
 
 CHECK_CALL = re.compile(r"\b(ch\d\d\w*)\.(check_\w+)\(\s*(\w+)\s*[,)]")
 TOP = re.compile(r"^(?:async\s+)?(?:def|class)\s+(\w+)\b")

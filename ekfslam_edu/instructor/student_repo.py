@@ -20,7 +20,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
-from ekfslam_edu.course import student_edition
+from ekfslam_edu.instructor import student_edition
 from ekfslam_edu.util import cli as _cli
 
 TRAILER = "Student-Edition-Of"

@@ -3,7 +3,7 @@
 Each ``DIR`` is one learner's copy: a folder of the course's notebooks (or a checkout whose ``notebooks/``
 holds them); the learner is the folder's name. The exercises are read from the instructor notebooks
 (``--notebooks``, the checkout's by default): every function a solution block sits in, with the check its
-cell calls. Each learner is graded by its own process (:mod:`ekfslam_edu.course.grade_notebook`): each
+cell calls. Each learner is graded by its own process (:mod:`ekfslam_edu.instructor.grade_notebook`): each
 notebook runs in a fresh kernel, then the functions are checked in that process, where no learner code ran,
 on hidden seeded cases, with the package's own answers refusing to be called. ``--timeout`` limits each
 notebook's run and each check; ``--jobs`` learners are graded at once.
@@ -27,7 +27,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from ekfslam_edu.course import grade_notebook, student_edition
+from ekfslam_edu.instructor import grade_notebook, student_edition
 from ekfslam_edu.util import atomic, cli as _cli
 
 COLUMNS = ("learner", "notebook", "exercise", "status", "detail")
@@ -70,7 +70,7 @@ def _run_worker(spec: dict, limit: float) -> list[dict]:
     with tempfile.TemporaryDirectory(prefix="grade-") as tmp:
         spec_path, out_path = Path(tmp) / "spec.json", Path(tmp) / "rows.json"
         spec_path.write_text(json.dumps(spec), encoding="utf-8")
-        cmd = [sys.executable, "-m", "ekfslam_edu.course.grade_notebook", str(spec_path), str(out_path)]
+        cmd = [sys.executable, "-m", "ekfslam_edu.instructor.grade_notebook", str(spec_path), str(out_path)]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=limit)
         except subprocess.TimeoutExpired:

@@ -9,9 +9,9 @@ import subprocess
 import pytest
 
 from ekfslam_edu import exercises
-from ekfslam_edu.course import student_edition, student_repo
+from ekfslam_edu.instructor import student_edition, student_repo
 from ekfslam_edu.__main__ import main
-from ekfslam_edu.course.student_edition import BEGIN, END, NOTEBOOKS, clear_solutions, solution_blocks, student_notebook
+from ekfslam_edu.instructor.student_edition import BEGIN, END, NOTEBOOKS, clear_solutions, solution_blocks, student_notebook
 
 CELL = f"""def my_f(x):
     # --- the learner's part ---
