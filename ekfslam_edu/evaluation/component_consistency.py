@@ -17,7 +17,7 @@ arrays (any estimator: the filter, a smoother), each with a known value for an h
 - **landmark pairs**: the share of landmark-to-landmark differences (all pairs) whose 2-dof NEES is ≤ 9,
   i.e. inside their 3σ ellipse (98.9 % for an honest map, ``chi2.cdf(9, 2)``).
 
-Undefined numbers are ``None`` with a reason in ``undefined_reasons`` (JSON has no NaN).
+Undefined numbers are ``None`` with a reason in ``components_undefined`` (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -149,7 +149,7 @@ def pair_nees(landmarks, true_landmarks, cov) -> np.ndarray:
 
 def summarize_components(*, poses=None, pose_covs=None, truth=None, landmarks=None, true_landmarks=None,
                          landmark_cov=None) -> dict:
-    """The component statistics as plain JSON values (keys :data:`KEYS` and ``undefined_reasons``).
+    """The component statistics as plain JSON values (keys :data:`KEYS` and ``components_undefined``).
 
     ``poses``, ``pose_covs``, ``truth`` ``(K, 3)``, ``(K, 3, 3)``, ``(K, 3)``: the samples to judge.
     ``landmarks``, ``true_landmarks`` ``(N, 2)`` in the same order and ``landmark_cov`` their joint
@@ -158,7 +158,7 @@ def summarize_components(*, poses=None, pose_covs=None, truth=None, landmarks=No
     ``heading_nees_mean`` (1 for an honest heading), ``heading_vacuous_fraction`` (share of the samples
     with 3σ_θ ≥ 180°), ``position_nees_mean`` (2 dof: 2 when honest), ``map_shape_nees_per_dof``
     (1 when honest), ``map_shape_dof`` (2N − 3), ``landmark_pairs_fraction_in_3sigma`` (98.9 % when
-    honest). A number that cannot be computed is ``None`` and ``undefined_reasons[key]`` says why.
+    honest). A number that cannot be computed is ``None`` and ``components_undefined[key]`` says why.
     """
     out = dict.fromkeys(KEYS)
     why = {}
@@ -191,5 +191,5 @@ def summarize_components(*, poses=None, pose_covs=None, truth=None, landmarks=No
     for k, v in out.items():
         if isinstance(v, float) and not math.isfinite(v):
             out[k], why[k] = None, "not finite"
-    out["undefined_reasons"] = why
+    out["components_undefined"] = why
     return out

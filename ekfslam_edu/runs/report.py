@@ -17,9 +17,36 @@ import math
 from pathlib import Path
 
 from ekfslam_edu.datasets.mrclam import ODOMETRY_GAP
+import numpy as np
+
 from ekfslam_edu.evaluation import association_eval, plotting
+from ekfslam_edu.evaluation.component_consistency import summarize_components
 from ekfslam_edu.evaluation.summary import summarize_estimate
 from ekfslam_edu.util import atomic
+
+
+def _state_ids(result) -> dict:
+    """``{true id: the filter's landmark id}`` for the mapped landmarks that have truth (id-free association:
+    each true marker's representative)."""
+    slam, log, truth = result.slam, result.association_log, result.true_landmarks
+    if log is not None and result.association.name != "known":
+        return dict(log.summary(slam, truth)["representatives"])
+    return {i: i for i in slam.landmark_ids if i in truth}
+
+
+def components(result) -> dict:
+    """The honesty-by-component keys (:func:`~ekfslam_edu.evaluation.component_consistency.summarize_components`)
+    of a run: its trusted pose samples, and the mapped landmarks with truth with their joint covariance."""
+    slam, ok = result.slam, result.truth_ok
+    ids = _state_ids(result)
+    order = sorted(ids)
+    rows = [j for t in order for j in (slam.index(ids[t]), slam.index(ids[t]) + 1)]
+    mean = slam.mean
+    return summarize_components(
+        poses=result.poses[ok], pose_covs=result.pose_covs[ok], truth=result.truth[ok],
+        landmarks=mean[rows].reshape(-1, 2),
+        true_landmarks=np.array([result.true_landmarks[t] for t in order], dtype=float).reshape(-1, 2),
+        landmark_cov=slam.cov[np.ix_(rows, rows)])
 
 
 def summarize(result) -> dict:
@@ -40,6 +67,7 @@ def summarize(result) -> dict:
         nis=[u.nis for u in re_obs if u.accepted and u.nis is not None],
         observations=len(result.updates), rejected=sum(1 for u in re_obs if not u.accepted),
         seconds=result.seconds))
+    s.update(components(result))                                       # honesty by component
     s["refused_observations"] = dict(sorted(result.refused.items()))   # dropped mid-run, by reason
     s.update(result.extra.get("tail", {}))
     if log is not None:
@@ -80,6 +108,13 @@ def format_summary(s: dict) -> str:
         "(98.9% expected)",
         f"pose NEES:         mean {_num(s['pose_nees_mean'], '.2f')} (3 for a consistent filter), "
         f"{_num(s['pose_nees_fraction_in_95'], '.1f', 100)}% of the samples inside the 95% chi2(3) bounds",
+        f"heading NEES:      mean {_num(s['heading_nees_mean'], '.2f')} (1 for a consistent filter), "
+        f"{_num(s['heading_vacuous_fraction'], '.1f', 100)}% of the samples with 3σ_θ ≥ 180° (vacuous)",
+        f"position NEES:     mean {_num(s['position_nees_mean'], '.2f')} (2 for a consistent filter)",
+        f"map shape:         NEES {_num(s['map_shape_nees_per_dof'], '.2f')} per dof (1 for a consistent map; "
+        f"{'n/a' if s['map_shape_dof'] is None else s['map_shape_dof']} dof, the gauge x, y, rotation projected out), "
+        f"{_num(s['landmark_pairs_fraction_in_3sigma'], '.0f', 100)}% of the landmark pairs inside their 3σ "
+        "(98.9% expected)",
         f"observations:      {s['observations']} ({s['rejected']} rejected by the gate)"
         + "".join(f", {n} refused ({why})" for why, n in s.get("refused_observations", {}).items()),
         f"NIS:               mean {_num(s['nis_mean'], '.2f')} (2 for a consistent filter), "

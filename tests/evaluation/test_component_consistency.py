@@ -145,14 +145,14 @@ def test_undefined_numbers_are_null_with_a_reason_and_json_is_strict():
     s = cc.summarize_components(landmarks=np.zeros((1, 2)), true_landmarks=np.zeros((1, 2)),
                                 landmark_cov=np.eye(2))
     assert all(s[k] is None for k in cc.KEYS)
-    assert set(s["undefined_reasons"]) == set(cc.KEYS)
-    assert "at least 2" in s["undefined_reasons"]["map_shape_nees_per_dof"]
+    assert set(s["components_undefined"]) == set(cc.KEYS)
+    assert "at least 2" in s["components_undefined"]["map_shape_nees_per_dof"]
     json.dumps(s, allow_nan=False)
     same = cc.summarize_components(poses=np.zeros((2, 3)), pose_covs=np.zeros((2, 3, 3)), truth=np.zeros((2, 3)),
                                    landmarks=np.ones((2, 2)), true_landmarks=np.ones((2, 2)),
                                    landmark_cov=np.eye(4))
     assert same["heading_vacuous_fraction"] == 0.0 and same["heading_nees_mean"] is None
-    assert "coincide" in same["undefined_reasons"]["map_shape_nees_per_dof"]
+    assert "coincide" in same["components_undefined"]["map_shape_nees_per_dof"]
 
 
 def test_bad_shapes_and_non_finite_input_name_the_field():
