@@ -9,7 +9,8 @@ first marker to the second (both included) with the stub nbgrader's ``ClearSolut
     # YOUR CODE HERE
     raise NotImplementedError("your code here")
 
-indented like the ``### BEGIN SOLUTION`` line (markdown cells get ``YOUR ANSWER HERE``). Markers match
+indented like the ``### BEGIN SOLUTION`` line (markdown and raw cells get ``YOUR ANSWER HERE``); a cell tagged
+``solution`` is dropped whole. Markers match
 case-insensitively; a marker-like line in another form (``# begin solution``) is an error. A stub makes
 the exercise's check print ``not solved yet — …`` and return a false result instead of failing (see
 :mod:`ekfslam_edu.exercises`), so every student notebook still runs top to bottom.
@@ -31,6 +32,8 @@ BEGIN = "### BEGIN SOLUTION"
 END = "### END SOLUTION"
 CODE_STUB = ("# YOUR CODE HERE", 'raise NotImplementedError("your code here")')
 MARKDOWN_STUB = ("YOUR ANSWER HERE",)
+#: a cell with this tag in ``metadata.tags`` (solution prose, a wrong answer shown, the last hint) is dropped
+SOLUTION_TAG = "solution"
 
 #: where the instructor notebooks live in a source checkout (the package is installed editable)
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
@@ -106,29 +109,42 @@ def _as_source(text: str) -> list[str]:
     return [line + "\n" for line in lines[:-1]] + ([lines[-1]] if lines[-1] else [])
 
 
-def student_notebook(nb: dict, name: str = "notebook") -> tuple[dict, int]:
+def _tagged_solution(cell: dict) -> bool:
+    tags = (cell.get("metadata") or {}).get("tags") or []
+    return isinstance(tags, list) and SOLUTION_TAG in tags
+
+
+def student_notebook(nb: dict, name: str = "notebook", released: bool = False) -> tuple[dict, int]:
     """The student version of notebook ``nb`` (an nbformat-4 dict): solutions stubbed, outputs cleared.
 
-    Returns the new notebook and its number of solution blocks. ``nb`` is not modified.
+    A cell tagged ``solution`` is dropped whole; a cell that held a solution block loses its attachments;
+    raw cells are stubbed like markdown. ``released`` keeps the solutions (a chapter given out after its
+    deadline) and only clears the outputs. Returns the new notebook and its number of solution blocks
+    (tagged cells included). ``nb`` is not modified.
     """
     if not isinstance(nb, dict) or not isinstance(nb.get("cells"), list) or nb.get("nbformat") != 4:
         raise ValueError(f"{name}: not an nbformat-4 notebook")
     nb = copy.deepcopy(nb)
-    total = 0
+    total, kept = 0, []
     for i, cell in enumerate(nb["cells"]):
         where = f"{name}: cell {i}"
+        if not isinstance(cell, dict):
+            raise ValueError(f"{where}: not a cell")
+        stub = CODE_STUB if cell.get("cell_type") == "code" else MARKDOWN_STUB
+        text, n = clear_solutions(cell.get("source", ""), stub, where)
         if cell.get("cell_type") == "code":
-            text, n = clear_solutions(cell.get("source", ""), CODE_STUB, where)
             cell["outputs"] = []
             cell["execution_count"] = None
             cell.get("metadata", {}).pop("execution", None)
-        elif cell.get("cell_type") == "markdown":
-            text, n = clear_solutions(cell.get("source", ""), MARKDOWN_STUB, where)
-        else:
+        if _tagged_solution(cell) and not released:
+            total += 1
             continue
-        if n:
+        if n and not released:
             cell["source"] = _as_source(text)
+            cell.pop("attachments", None)
         total += n
+        kept.append(cell)
+    nb["cells"] = kept
     nb.get("metadata", {}).pop("widgets", None)      # saved widget state belongs to the cleared outputs
     return nb, total
 
@@ -138,9 +154,9 @@ def has_solutions(notebooks=NOTEBOOKS) -> bool:
 
     Tests that need the solutions skip on the student edition with this (``pytest.mark.skipif``).
     """
-    for path in sorted(Path(notebooks).glob("*.ipynb")):
+    for path in sorted(Path(notebooks).rglob("*.ipynb")):
         for cell in read_notebook(path).get("cells", []):
-            if any(marker(line, path.name) == BEGIN for line in _lines(cell.get("source", ""))):
+            if _tagged_solution(cell) or any(marker(line, path.name) == BEGIN for line in _lines(cell.get("source", ""))):
                 return True
     return False
 
@@ -163,15 +179,17 @@ def write_student_edition(out, notebooks=NOTEBOOKS, force: bool = False) -> dict
     if not notebooks.is_dir():
         raise ValueError(f"--notebooks: {notebooks} is not a folder (the student edition is made from a "
                          "source checkout of the course)")
-    paths = sorted(notebooks.glob("*.ipynb"))
+    paths = sorted(p for p in notebooks.rglob("*.ipynb") if ".ipynb_checkpoints" not in p.parts)
     if not paths:
         raise ValueError(f"--notebooks: {notebooks} holds no .ipynb files")
     out = Path(out)
     if out.resolve() == notebooks.resolve():
         raise ValueError(f"--out: {out} is the instructor notebooks' folder")
-    students = {p.name: student_notebook(read_notebook(p), p.name) for p in paths}   # all checked first
+    students = {p.relative_to(notebooks).as_posix(): student_notebook(read_notebook(p), p.relative_to(notebooks).as_posix())
+                for p in paths}                                                   # all checked first
     with atomic.replace_directory(out, force=force, name="--out") as tmp:
         for file_name, (nb, _) in students.items():
+            (tmp / file_name).parent.mkdir(parents=True, exist_ok=True)
             (tmp / file_name).write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
     return {file_name: n for file_name, (_, n) in students.items()}
 

@@ -12,15 +12,16 @@ repository whose last commit has that trailer, with a clean work tree, is refres
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import shutil
 import subprocess
 import tarfile
 import tempfile
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
-from ekfslam_edu.instructor import student_edition
+from ekfslam_edu.instructor import leaks, student_edition
 from ekfslam_edu.util import cli as _cli
 
 TRAILER = "Student-Edition-Of"
@@ -28,6 +29,10 @@ BRANCH = "main"
 #: the line put at the top of the student repository's README
 README_NOTE = ("> **Student edition.** The exercises in `notebooks/` are yours to solve; the instructor edition "
                "with the solutions is kept in a separate repository.\n\n")
+#: the instructor's files, never in the student repository: the grading tools' tests and the tests that hold
+#: answers (a test file in which the leak check finds an answer line is left out as well, and said so)
+INSTRUCTOR_ONLY = ("tests/instructor", "tests/exercises/test_capstone.py", "tests/exercises/test_ch09_honesty.py",
+                   "tests/exercises/test_exercises_core.py", "tests/association/test_association.py")
 #: commits are made with this identity when git has none configured
 IDENTITY = ("-c", "user.name=ekfslam-edu student edition", "-c", "user.email=student-edition@ekfslam-edu.invalid")
 
@@ -68,11 +73,31 @@ def _existing_student_repo(repo: Path) -> bool:
     return True
 
 
+def _unsafe_link(member: tarfile.TarInfo) -> str | None:
+    """Why the archive member is a link ``student-repo`` refuses (absolute, or leading out of the tree)."""
+    if not (member.issym() or member.islnk()):
+        return None
+    target = member.linkname
+    if target.startswith("/") or PurePosixPath(target).is_absolute():
+        return f"a link to the absolute path {target}"
+    base = PurePosixPath(member.name).parent if member.issym() else PurePosixPath()
+    depth = 0
+    for part in (base / target).parts:
+        depth += -1 if part == ".." else (0 if part == "." else 1)
+        if depth < 0:
+            return f"a link to {target}, outside the repository"
+    return None
+
+
 def _course_files(checkout: Path, rev: str, dest: Path) -> str:
     """Extract the committed files of ``rev`` into ``dest``; return the full commit hash."""
     commit = git("rev-parse", "--verify", f"{rev}^{{commit}}", cwd=checkout, what="--rev").strip()
     data = subprocess.run(["git", "archive", "--format=tar", commit], cwd=checkout, capture_output=True).stdout
     with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        for member in tar.getmembers():
+            why = _unsafe_link(member)
+            if why:
+                raise ValueError(f"{member.name}: {why}; student-repo refuses unsafe links (commit a copy instead)")
         if hasattr(tarfile, "data_filter"):
             tar.extractall(dest, filter="data")
         else:  # pragma: no cover - Python < 3.10.12
@@ -80,11 +105,20 @@ def _course_files(checkout: Path, rev: str, dest: Path) -> str:
     return commit
 
 
-def _studentize(tree: Path) -> dict[str, int]:
-    """Replace ``tree/notebooks/*.ipynb`` by their student versions; mark the README."""
+def _studentize(tree: Path, release=()) -> dict[str, int]:
+    """Replace every notebook of ``tree`` (subfolders too) by its student version, the chapters of ``release``
+    with their solutions; leave the instructor's files out; mark the README."""
+    for rel in INSTRUCTOR_ONLY:
+        target = tree / rel
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        elif target.exists() or target.is_symlink():
+            target.unlink()
     counts = {}
-    for path in sorted((tree / "notebooks").glob("*.ipynb")):
-        nb, counts[path.name] = student_edition.student_notebook(student_edition.read_notebook(path), path.name)
+    for path in leaks.notebooks_of(tree):
+        name = path.relative_to(tree).as_posix()
+        released = path.name.startswith(tuple(f"{ch}_" for ch in release))
+        nb, counts[name] = student_edition.student_notebook(student_edition.read_notebook(path), name, released)
         path.write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
     readme = tree / "README.md"
     if readme.is_file():
@@ -113,11 +147,22 @@ def _put_in_place(work: Path, repo: Path) -> None:
         raise ValueError(f"--repo: cannot create {repo} ({e.strerror or e})") from None
 
 
-def write_student_repo(repo, checkout=None, rev: str = "HEAD") -> dict:
+def _drop_leaking_tests(tree: Path, answers) -> tuple[list[str], list[tuple[str, str, str]]]:
+    """Remove every file under ``tests/`` holding an answer line; return those and the leaks left elsewhere."""
+    found = leaks.find_leaks(tree, answers)
+    dropped = sorted({f for f, _, _ in found if f.startswith("tests/")})
+    for f in dropped:
+        (tree / f).unlink()
+    return dropped, [leak for leak in found if leak[0] not in dropped]
+
+
+def write_student_repo(repo, checkout=None, rev: str = "HEAD", release=(), strict: bool = False) -> dict:
     """Create or refresh the student repository ``repo`` from commit ``rev`` of the instructor ``checkout``.
 
-    Returns ``{"commit", "created", "changed", "notebooks": {name: blocks replaced}}``. ``repo`` appears
-    whole or not at all on creation; a refresh is a fast-forward of its clean work tree.
+    ``release`` names chapters (``"04"``) whose solutions are given out. Test files holding an answer are
+    left out; ``strict`` refuses to publish when an answer line is left anywhere else. Returns ``{"commit",
+    "created", "changed", "notebooks": {name: blocks replaced}, "dropped": [test files], "leaks": [(file,
+    where, origin)]}``. ``repo`` appears whole or not at all on creation; a refresh is a fast-forward.
     """
     checkout = Path(checkout or student_edition.NOTEBOOKS.parent)
     repo = Path(repo)
@@ -135,16 +180,32 @@ def write_student_repo(repo, checkout=None, rev: str = "HEAD") -> dict:
         else:
             git("init", "-q", "-b", BRANCH, str(work), cwd=scratch, what="--repo")
         source = _course_files(checkout, rev, work)
-        counts = _studentize(work)
+        answers = leaks.answer_lines(work, skip=[f"{ch}_" for ch in release])     # the instructor's, before stubbing
+        counts = _studentize(work, release)
         if not counts:
             raise ValueError(f"--checkout: {top} has no notebooks/*.ipynb at {rev}")
+        missing = [ch for ch in release if not any(Path(n).name.startswith(f"{ch}_") for n in counts)]
+        if missing:
+            raise ValueError(f"--release: no chapter {missing[0]} among the notebooks")
+        dropped, remaining = _drop_leaking_tests(work, answers)
+        if strict and remaining:
+            f, where, origin = remaining[0]
+            raise ValueError(f"{f}: {where} is a line of the answer in {origin} ({len(remaining)} such lines in "
+                             f"{len({r[0] for r in remaining})} files); nothing was published")
         changed = not refresh or bool(git("status", "--porcelain", cwd=work, what="--repo").strip())
         head = _commit(work, source) if changed else git("rev-parse", "HEAD", cwd=repo, what="--repo").strip()
         if refresh and changed:
             git("pull", "-q", "--ff-only", str(work), BRANCH, cwd=repo, what="--repo")
         elif not refresh:
             _put_in_place(work, repo)
-    return {"commit": head, "created": not refresh, "changed": changed, "notebooks": counts}
+    return {"commit": head, "created": not refresh, "changed": changed, "notebooks": counts, "dropped": dropped,
+            "leaks": remaining}
+
+
+def _chapter(text: str) -> str:
+    if not (len(text) == 2 and text.isdigit()):
+        raise argparse.ArgumentTypeError(f"a chapter is two digits (e.g. 04), got {text!r}")
+    return text
 
 
 def cli(argv) -> int:
@@ -156,10 +217,22 @@ def cli(argv) -> int:
         parser.add_argument("--checkout", default=str(student_edition.NOTEBOOKS.parent),
                             help="the instructor checkout (default: the one the package is installed from)")
         parser.add_argument("--rev", default="HEAD", help="the instructor commit to publish (default: HEAD)")
+        parser.add_argument("--release", action="append", default=[], type=_chapter, metavar="CHAPTER",
+                            help="give out this chapter's solutions (e.g. 04; repeat for more)")
+        parser.add_argument("--strict", action="store_true",
+                            help="refuse to publish when an answer line is left in any file (tests holding one "
+                                 "are always left out)")
         args = _cli.parse_args(parser, argv)
-        out = write_student_repo(args.repo, args.checkout, args.rev)
+        out = write_student_repo(args.repo, args.checkout, args.rev, release=args.release, strict=args.strict)
         what = "created" if out["created"] else ("refreshed" if out["changed"] else "already up to date")
         print(f"student repository {what}: {args.repo} at {out['commit'][:12]} ({len(out['notebooks'])} notebooks, "
-              f"{sum(out['notebooks'].values())} solution blocks replaced by stubs)")
+              f"{sum(out['notebooks'].values())} solution blocks replaced by stubs"
+              + (f"; chapters released: {', '.join(args.release)}" if args.release else "") + ")")
+        if out["dropped"]:
+            print(f"left out {len(out['dropped'])} test file(s) holding answers: {', '.join(out['dropped'])}")
+        if out["leaks"]:
+            files = sorted({f for f, _, _ in out["leaks"]})
+            print(f"warning: {len(out['leaks'])} answer line(s) remain in {len(files)} file(s) of the package "
+                  f"(its reference implementations and the checks' helpers), e.g. {files[0]}; --strict refuses")
         return 0
     return _cli.run_command(main, argv)

@@ -239,7 +239,7 @@ def instructor(tmp_path, monkeypatch):
 def test_the_student_repo_has_no_path_back_to_the_solutions(instructor, tmp_path):
     student = tmp_path / "student"
     out = student_repo.write_student_repo(student, instructor)
-    assert out["created"] and out["notebooks"] == {"01_a.ipynb": 1}
+    assert out["created"] and out["notebooks"] == {"notebooks/01_a.ipynb": 1}
     learner = tmp_path / "learner"
     git(tmp_path, "clone", "-q", student.as_uri(), str(learner))
     git(learner, "fetch", "-q", "--all")
