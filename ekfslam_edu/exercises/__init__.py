@@ -25,6 +25,7 @@ The API a chapter module uses:
 from __future__ import annotations
 
 import functools
+import inspect
 import sys
 import traceback
 import weakref
@@ -266,10 +267,41 @@ def _shorten(text: str, limit: int = 300) -> str:
     return text if len(text) <= limit else text[:limit] + f" … ({len(text) - limit} more characters)"
 
 
+def _arrays_in(value):
+    """The numpy arrays among ``value`` or one level inside it (a list, tuple or dict of arrays)."""
+    if isinstance(value, np.ndarray):
+        return [("", value)]
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, (list, tuple)) else ()
+    return [(f"[{k!r}]", v) for k, v in items if isinstance(v, np.ndarray)]
+
+
+def _parameter_names(func, n: int) -> list[str]:
+    try:
+        names = list(inspect.signature(func).parameters)
+    except (TypeError, ValueError):
+        names = []
+    return [names[i] if i < len(names) else f"argument {i + 1}" for i in range(n)]
+
+
+def _mutated(func, args, before) -> str | None:
+    """The first argument (by the learner's parameter name) whose arrays differ from their copies ``before``."""
+    names = _parameter_names(func, len(args))
+    for i, arg in enumerate(args):
+        for (where, array), kept in zip(_arrays_in(arg), before[i], strict=False):
+            if array.shape != kept.shape or not np.array_equal(array, kept, equal_nan=True):
+                return names[i] + where
+    return None
+
+
 def call(func, *args, name: str = "your function"):
-    """Call the learner's function, turning a crash into a readable failure (see the module docstring)."""
+    """Call the learner's function, turning a crash into a readable failure (see the module docstring).
+
+    The learner's function must leave its array arguments as they were: one that writes into an input
+    (``cov[:3, :3] = …`` without a copy) is refused with its own message, even when its result is right.
+    """
     if not callable(func):
         raise ExerciseFailed(f"{name} must be a function, got {type(func).__name__}")
+    before = [[a.copy() for _, a in _arrays_in(arg)] for arg in args]
     with references.refusing(_checking[0]) as refused:
         try:
             out = func(*args)
@@ -286,6 +318,11 @@ def call(func, *args, name: str = "your function"):
     if refused:                                    # even when the learner's code caught the refusal
         raise ExerciseFailed(f"{name} calls {refused[0]}, the package's own answer to this exercise, which "
                              "grading refuses: write the computation yourself")
+    changed = _mutated(func, args, before)
+    if changed:
+        raise ExerciseFailed(f"{name} changed its input {changed} in place: the caller's array is not the same "
+                             f"after the call. Work on a copy (e.g. new = {changed.split('[')[0]}.copy()) and "
+                             "return the result; the filter still needs the old values")
     return out
 
 

@@ -59,6 +59,17 @@ def _G_u_half_missing(pose, ds_l, ds_r, b, G_u):
     return wrong
 
 
+def _lever(pose, ds_l, ds_r, b, G_u):
+    """The lever-arm part (∓Δs sin a, ±Δs cos a)/(2b) of G_u's (x, y) rows, in G_u's column order."""
+    a = pose[2] + 0.5 * (ds_r - ds_l) / b
+    h = 0.5 * (ds_l + ds_r) / (2 * b)
+    out = np.zeros((3, 2))
+    for j in range(2):
+        sign = np.sign(G_u[2, j] * b)
+        out[:2, j] = [-sign * h * np.sin(a), sign * h * np.cos(a)]
+    return out
+
+
 def _degree_hints(pose, ds_l, ds_r, b, expected):
     """Poses a learner gets by treating the radian heading as degrees, or by returning θ' in degrees."""
     x, y, th = pose
@@ -88,8 +99,15 @@ def check_odometry_step(func) -> None:
         ds = 0.5 * (ds_l + ds_r)
         Gxi_at_theta = exp_Gxi.copy()                  # the θ column evaluated at θ instead of θ + Δθ/2
         Gxi_at_theta[:2, 2] = [-ds * np.sin(pose[2]), ds * np.cos(pose[2])]
+        Gxi_theta_sign = exp_Gxi.copy()                # ∂x'/∂θ = +Δs sin(·), ∂y'/∂θ = −Δs cos(·)
+        Gxi_theta_sign[:2, 2] *= -1
+        Gxi_identity = np.eye(3)                       # the pose derivative of x + …: the θ column forgotten
         compare(out[1], exp_Gxi, "G_xi = ∂ξ'/∂ξ (eq. 3)", inputs,
                 [(exp_Gxi.T, "G_ξ is transposed: row i is the derivative of output i"),
+                 (Gxi_theta_sign, "the θ column has the wrong signs: ∂(cos a)/∂θ = −sin a and ∂(sin a)/∂θ = +cos a, "
+                                  "so it is (−Δs sin a, +Δs cos a, 1) with a = θ + Δθ/2"),
+                 (Gxi_identity, "G_ξ is the identity: x' and y' depend on θ through cos and sin of θ + Δθ/2 — "
+                                "differentiate them with respect to θ (the third column)"),
                  (Gxi_at_theta, "G_ξ's θ column uses θ; eq. 1 moves along θ + Δθ/2, so its derivative is "
                                 "(−Δs sin(θ + Δθ/2), Δs cos(θ + Δθ/2), 1)")])
         compare(out[2], exp_Gu, "G_u = ∂ξ'/∂u (eq. 4)", inputs,
@@ -97,6 +115,10 @@ def check_odometry_step(func) -> None:
                                    "eq. 4 right wheel first)"),
                  (exp_Gu.T, "G_u is transposed: it is 3×2, rows (x, y, θ), columns (Δs_l, Δs_r)"),
                  (-exp_Gu, "G_u has the wrong sign"),
+                 (exp_Gu * np.array([[1.0], [1.0], [-1.0]]),
+                  "the θ row has the wrong signs: ∂Δθ/∂Δs_l = −1/b and ∂Δθ/∂Δs_r = +1/b, since Δθ = (Δs_r − Δs_l)/b"),
+                 (exp_Gu * np.array([[2.0], [2.0], [1.0]]) - _lever(pose, ds_l, ds_r, b, exp_Gu),
+                  "the (x, y) rows miss the factor 1/2 of ∂Δs/∂Δs_l = ∂Δs/∂Δs_r = 1/2 (Δs is the wheels' mean)"),
                  (_G_u_half_missing(pose, ds_l, ds_r, b, exp_Gu),
                   "the lever arm is Δs/(2b), not Δs/b: eq. 1 moves along θ + Δθ/2, and "
                   "∂(θ + Δθ/2)/∂Δs_r = 1/(2b)")])

@@ -83,8 +83,28 @@ def check_predict_covariance(func) -> None:
             raise ExerciseFailed(f"predict_covariance for {inputs}: you returned only the 3×3 robot block; "
                                  f"return the whole {n}×{n} state covariance")
         compare(got, expected, "the predicted covariance (eq. 6)", inputs, hints, atol=1e-12)
+    _refuse_full_matrix_form(func, cases[-1])
     passed(f"predict_covariance equals the full-matrix G_t Σ G_tᵀ + F_xᵀ R F_x on {len(cases)} seeded states "
            f"(up to {max(c[0].shape[0] for c in cases)}×{max(c[0].shape[0] for c in cases)})")
+
+
+def _refuse_full_matrix_form(func, case) -> None:
+    """The exercise asks for the block form: refuse the literal ``G_t Σ G_tᵀ`` that multiplies all of Σ.
+
+    The probe puts NaN into the map block Σ_mm, which the block form copies but never multiplies: the robot
+    block and Σ_ξm stay finite. Every full n×n product (``G_t @ cov @ G_t.T``, einsum, F_xᵀ … F_x) spreads the
+    NaN into them, since 0 · NaN is NaN.
+    """
+    cov, G_xi, G_u, sigma_u = (a.copy() for a in case)
+    cov[3:, 3:] = np.nan
+    got = call(func, cov, G_xi, G_u, sigma_u, name="predict_covariance")
+    got = np.asarray(got, dtype=float)
+    if got.shape == cov.shape and not np.all(np.isfinite(got[:3, :])):
+        n = cov.shape[0]
+        raise ExerciseFailed(f"predict_covariance multiplies the whole {n}×{n} covariance (the literal G_t Σ G_tᵀ, "
+                             "the form this exercise replaces): given a Σ whose map block Σ_mm holds NaN — a block "
+                             "the prediction copies but never needs — your robot rows came out NaN. Compute only "
+                             "the blocks that change, from Σ_ξξ and Σ_ξm")
 
 
 # ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call

@@ -60,9 +60,27 @@ def check_observe(func) -> None:
         H_bearing_sqrt[1] *= np.sqrt(q)
         H_bearing_both = exp_H.copy()                  # bearing row over q√q
         H_bearing_both[1] /= np.sqrt(q)
+        H_lm_transposed = exp_H.copy()                 # the 2×2 landmark block written column for row
+        H_lm_transposed[:, 3:] = exp_H[:, 3:].T
+        H_xy_transposed = exp_H.copy()
+        H_xy_transposed[:, :2] = exp_H[:, :2].T
+        H_pose_sign = exp_H.copy()                     # ∂δ/∂(x, y) = +I instead of −I
+        H_pose_sign[:, :2] *= -1
+        H_range_q = exp_H.copy()                       # range row over q instead of √q
+        H_range_q[0] /= np.sqrt(q)
         compare(H_nu, exp_H, "H_nu = ∂h/∂[x, y, θ, m_x, m_y] (eq. 13)", inputs, [
             (exp_H.T, "H_ν is transposed: it is 2×5, one row per measurement component"),
-            (H_wrong_theta, "∂φ/∂θ = −1: turning the robot left moves the marker to the right in its view"),
+            (exp_H[::-1], "the rows of H_ν are swapped: row 0 is ∂r/∂·, row 1 is ∂φ/∂· (z = (r, φ), range first)"),
+            (H_lm_transposed, "the landmark block H_ν[:, 3:] is transposed: row i is the derivative of z_i, "
+                              "column j the derivative with respect to m_j — ∂r/∂m_y is δ_y/√q (row 0, column 4), "
+                              "∂φ/∂m_x is −δ_y/q (row 1, column 3)"),
+            (H_xy_transposed, "the robot-position block H_ν[:, :2] is transposed: row 0 is ∂r/∂(x, y), "
+                              "row 1 is ∂φ/∂(x, y)"),
+            (H_pose_sign, "the (x, y) columns have the landmark's sign: δ = m − (x, y), so ∂δ/∂(x, y) = −I and "
+                          "the robot-position block is minus the landmark block"),
+            (H_range_q, "the range row is divided by q; ∂√q/∂δ = δ/√q — only the bearing row is over q"),
+            (H_wrong_theta, "you have ∂φ/∂θ = +1 (H_ν[1, 2]); φ̂ = atan2(δ_y, δ_x) − θ, so ∂φ/∂θ = −1: turning "
+                            "the robot left moves the marker to the right in its view"),
             (-exp_H, "H_ν has the wrong sign: ∂r/∂m = δ/√q points from the robot to the landmark"),
             (H_bearing_sqrt, "the bearing row is divided by √q; it is (δ_y, −δ_x, −q, −δ_y, δ_x)/q — only the "
                              "range row has √q"),

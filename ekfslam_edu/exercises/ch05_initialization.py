@@ -65,8 +65,15 @@ def check_inverse_observe(func) -> None:
              "the bearing is relative to the robot: the landmark lies along θ + φ, not φ"),
             (np.array([x + r * np.cos(th - phi), y + r * np.sin(th - phi)]), "use θ + φ, not θ − φ"),
         ] + _degree_hints(pose, r, phi))
+        Gp_theta_sign = exp_Gp.copy()
+        Gp_theta_sign[:, 2] *= -1
         compare(G_p, exp_Gp, "G_p = ∂g/∂ξ (eq. 19)", inputs, [
             (exp_Gp[:, :2], "G_p is 2×3: the landmark also depends on the heading θ"),
+            (np.column_stack([np.eye(2), np.zeros(2)]), "the θ column of G_p is zero: m = (x, y) + r (cos(θ+φ), "
+                                                         "sin(θ+φ)) turns with the heading — differentiate it by θ"),
+            (Gp_theta_sign, "the θ column has the wrong signs: ∂(r cos(θ+φ))/∂θ = −r sin(θ+φ), "
+                            "∂(r sin(θ+φ))/∂θ = +r cos(θ+φ)"),
+            (exp_Gp.T, "G_p is transposed: it is 2×3, rows (m_x, m_y), columns (x, y, θ)"),
         ])
         compare(G_z, exp_Gz, "G_z = ∂g/∂(r, φ) (eq. 20)", inputs, [
             (exp_Gz[:, ::-1], "the columns are swapped: z = (r, φ), range first"),
@@ -74,6 +81,8 @@ def check_inverse_observe(func) -> None:
             (np.column_stack([exp_Gz[:, 0], exp_Gz[:, 1] / r]),
              "the φ column misses the factor r: ∂m/∂φ = r (−sin(θ+φ), cos(θ+φ)) — a bearing error moves the "
              "landmark further the further away it is"),
+            (np.column_stack([exp_Gz[:, 0], -exp_Gz[:, 1]]),
+             "the φ column has the wrong signs: ∂m/∂φ = r (−sin(θ+φ), +cos(θ+φ)), the same as G_p's θ column"),
         ])
     passed(f"inverse_observe matches eq. 17, 19-20 on {len(cases)} seeded cases")
 

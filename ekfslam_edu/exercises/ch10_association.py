@@ -133,7 +133,7 @@ def check_joint_test(func) -> None:
 
 
 # ------------------------------------------------------------------ the JCBB search
-def _frame(marks, true_pose, seen, spurious=(), pose_cov=None, seed=0):
+def _frame(marks, true_pose, seen, spurious=(), pose_cov=None, seed=0, noise=(0.01, 0.002)):
     """A filter that mapped ``marks`` accurately from the origin, then turned so its heading is uncertain;
     the frame observes ``seen`` (landmark ids) from ``true_pose`` plus ``spurious`` (r, φ) readings."""
     rng = np.random.default_rng(seed)
@@ -144,9 +144,38 @@ def _frame(marks, true_pose, seen, spurious=(), pose_cov=None, seed=0):
         f.update(i, *measurement.observe(np.zeros(3), m)[0])
     f.predict(-0.03, 0.03)
     f.predict(0.03, -0.03)
-    obs = [(0, *(measurement.observe(np.asarray(true_pose), marks[i])[0] + rng.normal(0, [0.01, 0.002])))
+    obs = [(0, *(measurement.observe(np.asarray(true_pose), marks[i])[0] + rng.normal(0, noise)))
            for i in seen] + [(0, r, phi) for r, phi in spurious]
     return f, obs
+
+
+def _ring_frame():
+    """Ten well-separated landmarks, all seen with noisy readings: the right hypothesis pairs all ten with a
+    joint D² (20.8) far above χ²(2) = 9.2 yet below χ²(20) = 37.6, and an exhaustive search visits 2¹⁰ leaves
+    where branch and bound, pairing all ten first, prunes every unpaired branch."""
+    rng = np.random.default_rng(0)
+    bearings, ranges = np.linspace(-2.6, 2.6, 10), rng.uniform(1.2, 2.8, 10)
+    ring = {i + 1: np.array([r * np.cos(a), r * np.sin(a)]) for i, (r, a) in enumerate(zip(ranges, bearings,
+                                                                                           strict=True))}
+    return _frame(ring, [0.0, 0.0, 0.03], tuple(ring), seed=0, noise=(0.05, 0.008))
+
+
+class _Limits(list):
+    """The χ²(2k) limits handed to the learner's search, remembering which sizes k it looked up."""
+
+    def __init__(self, values):
+        super().__init__(values)
+        self.read = set()
+
+    def __getitem__(self, k):
+        if isinstance(k, (int, np.integer)):
+            self.read.add(int(k) % len(self))
+        return super().__getitem__(k)
+
+
+#: joint tests a search may make per observation of a frame before it counts as exhaustive (branch and bound
+#: needs one per candidate it tries; the unbounded search on the ten-landmark frame makes about 2¹⁰)
+JOINT_TESTS_PER_OBSERVATION = 20
 
 
 def jcbb_cases():
@@ -162,7 +191,8 @@ def jcbb_cases():
                                                                      spurious=[(2.0, 0.0)], seed=5)),
               ("three of six landmarks in a row, one spurious reading", _frame(row, [0.0, 0.0, 0.09], (2, 3, 4),
                                                                                 spurious=[(1.2, 0.5)], seed=1)),
-              ("one reading between two landmarks", _frame(pair, [0.0, 0.0, 0.0], (), spurious=[(3.0, 0.0)]))]
+              ("one reading between two landmarks", _frame(pair, [0.0, 0.0, 0.0], (), spurious=[(3.0, 0.0)])),
+              ("ten landmarks around the robot, all seen, noisy readings", _ring_frame())]
     out = []
     for name, (f, obs) in frames:
         z, Q = compatibility.observation_arrays(f, obs)
@@ -231,21 +261,37 @@ def check_jcbb(func) -> None:
         M, N = d2.shape
         limits = [0.0] + [compatibility.chi2_threshold(0.99, 2 * k) for k in range(1, M + 1)]
         calls = []
+        inputs = f"frame '{name}' ({M} observations, {N} landmarks)"
+        budget = JOINT_TESTS_PER_OBSERVATION * M
+        unbounded = ExerciseFailed(
+            f"jcbb for {inputs}: your search made more than {budget} joint tests, as an exhaustive search does — "
+            "the bound is missing. Branch and bound abandons a branch that cannot beat the best hypothesis found "
+            "so far: an observation is left unpaired only while the pairings so far plus the observations still "
+            "to decide could reach the best's number of pairings")
 
-        def joint_nis(pairs, pred=pred, z=z, Q=Q, calls=calls):
+        def joint_nis(pairs, pred=pred, z=z, Q=Q, calls=calls, cap=100 * budget, unbounded=unbounded):
             calls.append(len(pairs))
+            if len(calls) > cap:                       # a runaway search: stop it rather than wait
+                raise unbounded
             return float(pred.joint_nis([(int(i), int(j)) for i, j in pairs], z, Q))
 
-        got = call(func, d2.copy(), gate, joint_nis, list(limits), name="jcbb")
+        given = _Limits(limits)
+        got = call(func, d2.copy(), gate, joint_nis, given, name="jcbb")
         expected = package_jcbb(pred, z, Q, gate, 0.99)[0]
-        inputs = f"frame '{name}' ({M} observations, {N} landmarks)"
         if not isinstance(got, (list, tuple, np.ndarray)) or len(got) != M:
             raise ExerciseFailed(f"jcbb for {inputs}: return a list with one entry per observation (a landmark "
                                  f"index or None), got {type(got).__name__}"
                                  + (f" of length {len(got)}" if hasattr(got, '__len__') else ""))
         got = [None if g is None else int(g) for g in got]
         if got == expected:
+            if len(calls) > budget:
+                raise unbounded
             continue
+        if any(k >= 2 for k in calls) and given.read == {1}:
+            raise ExerciseFailed(f"jcbb for {inputs}: you returned {got}, expected {expected} — every joint test "
+                                 "was compared with limits[1] = χ²(2): the joint D² "
+                                 "of a k-pairing hypothesis sums 2k squared innovations, so it is tested against "
+                                 "χ²(2k), limits[k]")
         whys = [why for slip, why in SEARCH_SLIPS.items() if got == jcbb_variant(d2, gate, joint_nis, limits, slip)]
         if whys:                                     # one slip, or several that give this same hypothesis here
             raise ExerciseFailed(f"jcbb for {inputs}: you returned {got}, expected {expected} — "

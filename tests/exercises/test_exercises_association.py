@@ -12,7 +12,14 @@ from ekfslam_edu.exercises import ch10_association, ch11_association_real
 from ekfslam_edu.filter.slam import EKFSLAM
 
 
-def search(d2, gate, joint_nis, limits):
+def make_search(bounded=True, limit_of_one_pairing=False):
+    """The search, or with a slip: no bound (exhaustive), or χ²(2) for every hypothesis size."""
+    def search(d2, gate, joint_nis, limits):
+        return _search(d2, gate, joint_nis, limits, bounded, limit_of_one_pairing)
+    return search
+
+
+def _search(d2, gate, joint_nis, limits, bounded, limit_of_one_pairing):
     M, best = d2.shape[0], {"pairs": [], "nis": 0.0}
 
     def go(i, pairs, used, nis):
@@ -22,9 +29,9 @@ def search(d2, gate, joint_nis, limits):
             return
         for j in (int(j) for j in np.argsort(d2[i]) if d2[i, j] <= gate and j not in used):
             D2 = joint_nis(pairs + [(i, j)])
-            if D2 <= limits[len(pairs) + 1]:
+            if D2 <= limits[1 if limit_of_one_pairing else len(pairs) + 1]:
                 go(i + 1, pairs + [(i, j)], used | {j}, D2)
-        if len(pairs) + (M - i - 1) >= len(best["pairs"]):
+        if not bounded or len(pairs) + (M - i - 1) >= len(best["pairs"]):
             go(i + 1, pairs, used, nis)
 
     go(0, [], frozenset(), 0.0)
@@ -32,6 +39,18 @@ def search(d2, gate, joint_nis, limits):
     for i, j in best["pairs"]:
         out[i] = j
     return out
+
+
+search = make_search()
+
+
+def test_jcbb_refuses_an_exhaustive_search_and_chi2_of_two_for_every_size():
+    """Both used to pass: the frames were small enough for any search, and no hypothesis's joint D² fell between
+    χ²(2) and χ²(2k)."""
+    fails(ch10_association.check_jcbb, make_search(bounded=False), "ten landmarks", "exhaustive search",
+          "the bound is missing")
+    fails(ch10_association.check_jcbb, make_search(limit_of_one_pairing=True), "ten landmarks",
+          "compared with limits[1] = χ²(2)", "χ²(2k), limits[k]")
 
 
 def test_jcbb_search_passes_and_each_slip_is_named():

@@ -70,10 +70,11 @@ def block_prediction(cov, G_xi, G_u, sigma_u):
     return out
 
 
-def test_ch02_passes_block_form_and_textbook(capsys):
+def test_ch02_passes_the_block_form_only(capsys):
     ch02_prediction.check_predict_covariance(block_prediction)
-    ch02_prediction.check_predict_covariance(mine(ch02_prediction.full_matrix_prediction))
-    assert capsys.readouterr().out.count("✓") == 2
+    assert capsys.readouterr().out.count("✓") == 1
+    fails(ch02_prediction.check_predict_covariance, mine(ch02_prediction.full_matrix_prediction),
+          "multiplies the whole")
 
 
 def test_ch02_full_matrix_helper_matches_textbook_filter():
