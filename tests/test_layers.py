@@ -10,7 +10,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "ekfslam_edu"
 # bottom first; a module may import from its own layer or any layer before it
-LAYERS = ["util", "models", "filter", "association", "vision", "datasets", "evaluation", "runs", "course",
+LAYERS = ["util", "models", "filter", "association", "vision", "datasets", "evaluation", "smoothing", "runs", "course",
           "exercises", "instructor"]
 MAX_LINES = 400
 MAX_DOCSTRING_LINES = 25
