@@ -2,15 +2,15 @@
 
 ``python -m ekfslam_edu run [PATH] [--observations] [--gate P] [--association {known,nn,jcbb}] [--alpha A]
 [--ambiguity-ratio R|off] [--tentative] [--quality-window N] [--min-observations N] [--robot N] [--noise JSON]
-[--untuned] [--out DIR] [--json PATH] [--no-progress]`` — without ids, the summary also gives the same
+[--untuned] [--out DIR] [--json PATH] [--export DIR [--force]] [--no-progress]`` — without ids, the summary also gives the same
 rule's precision and recall given the true pose and map (the sensor's limit).
 
 ``PATH`` is a recorded room run (default the bundled ``data/room``) or an MR.CLAM dataset folder; the
 MR.CLAM options are refused on a room run and ``--observations`` on an MR.CLAM folder. The filter is
 the one the evidence chose (docs/honest_ekf_slam.md): on a room run :data:`~ekfslam_edu.runs.pipeline.ROOM_FILTER`,
 on MR.CLAM the noise file's (without ids, with the residual ``k``). Every argument is
-checked before any work; the figure and the ``--json`` file are written atomically, only after the run
-succeeded; every failure is one ``error: <file or argument>: <what>`` line (:mod:`ekfslam_edu.util.cli`).
+checked before any work; the figure, the ``--json`` file and the ``--export`` folder
+(:mod:`~ekfslam_edu.runs.export`) are written atomically, only after the run succeeded; every failure is one ``error: <file or argument>: <what>`` line (:mod:`ekfslam_edu.util.cli`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 from ekfslam_edu.association import rules as assoc
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.datasets.room import load_run
-from ekfslam_edu.runs import mrclam_run, report
+from ekfslam_edu.runs import export, mrclam_run, report
 from ekfslam_edu.runs.pipeline import ROOM_FILTER, run_slam
 from ekfslam_edu.util import atomic
 from ekfslam_edu.util.cli import Parser, open_probability, positive_float, positive_int, run_command
@@ -48,6 +48,11 @@ def parser() -> Parser:
     p.add_argument("--out", default="artifacts", help="directory for the figure (default ./artifacts)")
     p.add_argument("--json", default=None, metavar="PATH",
                    help="also write the summary as JSON to PATH (keys: see data/README.md)")
+    p.add_argument("--export", default=None, metavar="DIR",
+                   help="also write the estimate to DIR: trajectory.tum (TUM, for evo), trajectory_cov.csv, "
+                        "map.csv, map_cov.npy (see data/README.md); a non-empty DIR needs --force")
+    p.add_argument("--force", action="store_true",
+                   help="with --export: replace a DIR that run --export wrote (never other files)")
     p.add_argument("--gate", type=open_probability, default=None, metavar="P",
                    help="reject re-observations beyond the χ²(2) quantile P, 0 < P < 1 (e.g. 0.999); "
                         "default: none on a room run, the noise file's on MR.CLAM")
@@ -106,6 +111,9 @@ def main(argv) -> int:
         raise ValueError(f"--observations: only for a room run; {a.path} is an MR.CLAM folder")
     out = atomic.writable_dir(a.out, "--out")
     json_path = None if a.json is None else atomic.writable_file(a.json, "--json")
+    if a.force and a.export is None:
+        raise ValueError("--force: applies to --export only")
+    export_dir = None if a.export is None else export.check_export_dir(a.export, a.force)
     if is_mrclam:
         robot = mrclam.load_robot(a.path, a.robot or 1)
         noise = dict(mrclam_run.UNTUNED_NOISE) if a.untuned else mrclam_run.load_noise(
@@ -126,4 +134,4 @@ def main(argv) -> int:
         result = run_slam(run, use_frames=not a.observations, progress=not a.no_progress, filter_kwargs=kw,
                           association=association)
         figure = out / f"run_{run.name}.png"
-    return report.write_outputs(result, report.summarize(result), figure, json_path)
+    return report.write_outputs(result, report.summarize(result), figure, json_path, export_dir, a.force)

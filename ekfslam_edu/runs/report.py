@@ -16,12 +16,13 @@ import json
 import math
 from pathlib import Path
 
-from ekfslam_edu.datasets.mrclam import ODOMETRY_GAP
 import numpy as np
 
+from ekfslam_edu.datasets.mrclam import ODOMETRY_GAP
 from ekfslam_edu.evaluation import association_eval, plotting
 from ekfslam_edu.evaluation.component_consistency import summarize_components
 from ekfslam_edu.evaluation.summary import summarize_estimate
+from ekfslam_edu.runs import export
 from ekfslam_edu.util import atomic
 
 
@@ -176,16 +177,18 @@ def plot_result(result, ax=None):
     return plotting.map_axes(ax, f"{result.name}: EKF-SLAM from {result.source}", legend="outside")
 
 
-def write_outputs(result, summary: dict, figure_path, json_path) -> int:
-    """What every ``run`` ends with: the figure, the ``--json`` summary (strict JSON) and the printed lines.
+def write_outputs(result, summary: dict, figure_path, json_path, export_dir=None, force: bool = False) -> int:
+    """What every ``run`` ends with: the figure, the ``--json`` summary (strict JSON), the ``--export`` folder
+    (:mod:`ekfslam_edu.runs.export`; ``force`` replaces one it wrote) and the printed lines.
 
-    Both files are made in memory first and written only now, after the run succeeded, each atomically;
-    if the second cannot be written, the first is put back as it was, so a failed run leaves nothing.
+    Everything is made in memory first and written only now, after the run succeeded, each atomically;
+    if a later one cannot be written, the earlier ones are put back as they were, so a failed run leaves nothing.
     """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     text = json.dumps(summary, indent=2, allow_nan=False) + "\n"     # before any file: a NaN is a bug, not output
+    files = None if export_dir is None else export.result_files(result)
     fig, ax = plt.subplots(figsize=(8, 7))
     try:
         plot_result(result, ax=ax)
@@ -193,20 +196,27 @@ def write_outputs(result, summary: dict, figure_path, json_path) -> int:
         fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
     finally:
         plt.close(fig)
-    figure_path = Path(figure_path)
-    before = figure_path.read_bytes() if figure_path.is_file() else None
-    atomic.write_bytes(figure_path, png.getvalue())
-    if json_path is not None:
-        try:
-            atomic.write_text(json_path, text)
-        except BaseException:
+    written = []                                      # (path, its bytes before or None), to put back
+    try:
+        for path, data in ((figure_path, png.getvalue()), (json_path, text.encode("utf-8"))):
+            if path is None:
+                continue
+            path = Path(path)
+            written.append((path, path.read_bytes() if path.is_file() else None))
+            atomic.write_bytes(path, data)
+        if files is not None:
+            export.write_export(export_dir, files, force=force)
+    except BaseException:
+        for path, before in reversed(written):
             if before is None:
-                figure_path.unlink(missing_ok=True)
+                path.unlink(missing_ok=True)
             else:
-                atomic.write_bytes(figure_path, before)
-            raise
+                atomic.write_bytes(path, before)
+        raise
     print(format_summary(summary))
     print(f"figure:            {figure_path}")
     if json_path is not None:
         print(f"summary:           {json_path}")
+    if export_dir is not None:
+        print(f"export:            {export_dir} ({', '.join(export.FILES)})")
     return 0
