@@ -188,23 +188,26 @@ HINTS = {
          "two consecutive counts.",
         "N cumulative counts give N−1 increments Δe = e[i+1] − e[i]; np.diff returns exactly those.",
         "Each wheel has its own metres-per-tick factor: the left increments use k_l, the right ones k_r.",
-        "Multiply each wheel's increments by its own factor and return the pair left first, both of length N−1.",
+        "Before running the check, count: N counts in, N−1 displacements out for each wheel, and the pair "
+         "comes back left first.",
     ],
     "dead_reckon": [
-        "Start from the start pose and apply eq. 1 once per pair (ds_l[i], ds_r[i]), each step from the pose "
-         "the previous one produced.",
+        "Start from the start pose and apply eq. 1 once per pair (ds_l[i], ds_r[i]), each step from the "
+         "pose the previous one produced.",
         "motion.odometry_step(pose, ds_l, ds_r, b) returns (new_pose, G_xi, G_u); only new_pose is needed "
          "here.",
         "The result has N+1 rows: the start pose first, then one pose after each of the N steps.",
-        "Keep a list that starts with the start pose, append the new pose of every step, and stack the list "
-         "into one (N+1, 3) array at the end.",
+        "Try your loop by hand on two steps first: it must return three poses, the first one the start pose "
+         "unchanged, each later one computed from the one before it.",
     ],
     "kf_1d_step": [
         "Two halves: predict (the robot moved u, and that move is uncertain by q), then update with z.",
         "Prediction: the mean moves by u and the variance grows by q — variances of independent errors add.",
-        "The gain compares the two uncertainties, K = P⁻/(P⁻ + r): a precise sensor (small r) gives K near 1.",
-        "The update moves the predicted mean a fraction K of the way to z and shrinks the predicted variance by "
-         "the factor (1 − K); return the new mean, the new variance and K.",
+        "The gain compares the two uncertainties, K = P⁻/(P⁻ + r): a precise sensor (small r) gives K near "
+         "1.",
+        "The update: the new mean lies between the prediction and z, a fraction K of the way to z; the new "
+         "variance is the predicted one times a factor that is 1 when K = 0 and 0 when K = 1. Which factor "
+         "is that?",
     ],
 }
 hint = hint_ladder(HINTS)

@@ -146,19 +146,21 @@ def check_wheel_displacements(func) -> None:
 # ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
 HINTS = {
     "odometry_step": [
-        "Start with eq. 1: Δs = (Δs_r + Δs_l)/2 and Δθ = (Δs_r − Δs_l)/b; the robot moves Δs along θ + Δθ/2, "
-         "and the new heading θ + Δθ is wrapped to (−π, π].",
-        "G_ξ (eq. 3) is ∂(x', y', θ')/∂(x, y, θ): the identity plus a θ column (−Δs sin a, Δs cos a, 1) with "
-         "a = θ + Δθ/2 — the midpoint heading, not θ.",
+        "Start with eq. 1: Δs = (Δs_r + Δs_l)/2 and Δθ = (Δs_r − Δs_l)/b; the robot moves Δs along θ + "
+         "Δθ/2, and the new heading θ + Δθ is wrapped to (−π, π].",
+        "G_ξ (eq. 3) is ∂(x', y', θ')/∂(x, y, θ): the identity plus a θ column; differentiate x + Δs cos a "
+         "and y + Δs sin a by θ, with a = θ + Δθ/2 — the midpoint heading, not θ.",
         "G_u (eq. 4) is 3×2 with columns ordered like u = [Δs_l, Δs_r] (the article prints the right wheel "
          "first). Use the chain rule: ∂Δs/∂Δs_r = 1/2 and ∂Δθ/∂Δs_r = 1/b, so ∂a/∂Δs_r = 1/(2b).",
-        "With c = cos a, s = sin a and h = Δs/(2b) each column is (c/2 ∓ h s, s/2 ± h c, ∓1/b): the signs of"
-         " the Δs_l column follow from ∂a/∂Δs_l = −1/(2b), those of the Δs_r column from +1/(2b).",
+        "Each (x, y) entry of G_u is a product-rule derivative of Δs cos a or Δs sin a: one term from ∂Δs "
+         "(the 1/2), one from ∂a (the ±1/(2b)). Work out the Δs_r column first; the Δs_l column flips the "
+         "signs that come from ∂a and ∂Δθ.",
     ],
     "wheel_displacements": [
         "A wheel's displacement is its tick increment times its own metres-per-tick factor.",
         "The two wheels' factors differ slightly (calibration): do not use one for both.",
-        "Return the pair left first: the left increment times the left factor, then the right one's.",
+        "Check by hand before running the check: 100 ticks at 2·10⁻⁴ m per tick is 2 cm; the pair comes "
+         "back left first.",
     ],
 }
 hint = hint_ladder(HINTS)

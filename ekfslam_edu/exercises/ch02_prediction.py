@@ -110,12 +110,14 @@ def _refuse_full_matrix_form(func, case) -> None:
 # ------------------------------------------------------------------ hints: chNN.hint("name"), one more per call
 HINTS = {
     "predict_covariance": [
-        "The landmarks do not move: only the robot's three rows and columns of Σ change, Σ_mm stays as it is.",
-        "The robot block becomes G_ξ Σ_ξξ G_ξᵀ + G_u′ Σ_u G_u′ᵀ (eq. 6 restricted to the robot; G_u′ is the 3×2 "
-         "Jacobian of eq. 4 you are given, not eq. 8's n×2 G_u).",
-        "The robot–map cross-covariance Σ_ξm (rows :3, columns 3:) becomes G_ξ Σ_ξm; Σ_mξ is its transpose.",
-        "Start from a copy of cov and overwrite three blocks: [:3, :3], [:3, 3:] and [3:, :3] — the map block "
-         "[3:, 3:] is never touched.",
+        "The landmarks do not move: only the robot's three rows and columns of Σ change, Σ_mm stays as it "
+         "is.",
+        "Write G_t (eq. 7) in blocks: [[G_ξ, 0], [0, I]]. Multiply G_t Σ G_tᵀ out block by block, with Σ = "
+         "[[Σ_ξξ, Σ_ξm], [Σ_mξ, Σ_mm]].",
+        "The robot block is eq. 6 restricted to the robot: G_ξ acting on Σ_ξξ from both sides, plus the "
+         "motion noise mapped by the 3×2 G_u′ you are given (not eq. 8's n×2 G_u).",
+        "The cross-covariance Σ_ξm (rows :3, columns 3:) gets G_ξ on one side only — which side does the "
+         "block product give? Its mirror [3:, :3] must stay its transpose, and [3:, 3:] is never touched.",
     ],
 }
 hint = hint_ladder(HINTS)

@@ -146,17 +146,18 @@ HINTS = {
          "robot frame, on the floor.",
         "geometry.se3_from_rvec_tvec(rvec, tvec) builds T_cm; the marker in the robot frame is T_rm = T_rc "
          "T_cm (robot ← camera ← marker).",
-        "Use only T_rm's translation (x, y) = (T_rm[0, 3], T_rm[1, 3]): the floor distance √(x² + y²), not "
-         "the slant range ‖tvec‖ through the air.",
-        "r is the length of (x, y) and φ its direction from the robot's x axis (np.arctan2 takes y first); "
-         "return the pair range first, in radians.",
+        "Use only T_rm's translation (x, y) = (T_rm[0, 3], T_rm[1, 3]): the floor distance, not the slant "
+         "range ‖tvec‖ through the air.",
+        "r and φ are the polar coordinates of that floor point (x, y) in the robot frame: mind numpy's "
+         "argument order for the angle, radians, range first.",
     ],
     "measurement_noise": [
         "Q is a 2×2 diagonal matrix of variances ordered like z = (r, φ).",
         "Eq. 10: σ_r = k_r r and σ_φ = k_φ |φ|; the floors are lower bounds on these standard deviations.",
-        "σ_r = max(k_r r, σ_r,min) and σ_φ = max(k_φ |φ|, σ_φ,min): abs(phi), a marker on the right is as "
+        "Each σ is the larger of its slope term and its floor; a marker on the right (φ < 0) is as "
          "uncertain as one on the left.",
-        "Q is diagonal with the two variances: square each σ after taking the max, not before.",
+        "Q holds variances and the floors are standard deviations (metres, radians): decide whether the "
+         "floor is compared before or after squaring.",
     ],
 }
 hint = hint_ladder(HINTS)

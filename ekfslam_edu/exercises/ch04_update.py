@@ -184,16 +184,18 @@ HINTS = {
         "Let δ = m − (x, y) and q = δᵀδ. The range is √q; the bearing is δ's direction measured from the "
          "robot's heading θ.",
         "φ̂ = atan2(δ_y, δ_x) − θ wrapped to (−π, π] (wrap_angle); np.arctan2 takes y first.",
-        "H_ν (eq. 13) is 2×5, columns (x, y, θ, m_x, m_y). The range row is (−δ_x, −δ_y, 0, δ_x, δ_y)/√q.",
-        "The bearing row is (δ_y, −δ_x, −q, −δ_y, δ_x)/q — divided by q, not by √q.",
+        "H_ν (eq. 13) is 2×5, columns (x, y, θ, m_x, m_y). Start from the derivatives with respect to δ: "
+         "∂√q/∂δ = δᵀ/√q and ∂atan2(δ_y, δ_x)/∂δ = (−δ_y, δ_x)/q (section 1 derives both).",
+        "Chain rule: δ = m − (x, y), so the landmark columns are the δ-derivatives and the (x, y) columns "
+         "their negatives; θ enters the bearing only through −θ, the range not at all.",
     ],
     "update": [
         "Lift H_ν to the whole state (eq. 14): H = H_ν F_i is 2×n, non-zero only in the robot's and this "
          "landmark's columns (textbook.projection_F_i(n, index)).",
         "S = H Σ Hᵀ + Q and K = Σ Hᵀ S⁻¹ (eq. 15).",
         "The innovation is ν = z − ẑ with its bearing wrapped; the new mean is μ + K ν, heading wrapped.",
-        "The new covariance is (I − K H) Σ: K H multiplies Σ from the left (Σ (I − K H) is a different, wrong"
-         " matrix).",
+        "The covariance shrinks by what the update learned: eq. 15 multiplies Σ by (I − K H). On which "
+         "side? Matrix products do not commute; check that your result is symmetric.",
     ],
 }
 hint = hint_ladder(HINTS)

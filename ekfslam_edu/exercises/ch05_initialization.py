@@ -65,14 +65,12 @@ def check_inverse_observe(func) -> None:
              "the bearing is relative to the robot: the landmark lies along θ + φ, not φ"),
             (np.array([x + r * np.cos(th - phi), y + r * np.sin(th - phi)]), "use θ + φ, not θ − φ"),
         ] + _degree_hints(pose, r, phi))
-        Gp_theta_sign = exp_Gp.copy()
-        Gp_theta_sign[:, 2] *= -1
         compare(G_p, exp_Gp, "G_p = ∂g/∂ξ (eq. 19)", inputs, [
             (exp_Gp[:, :2], "G_p is 2×3: the landmark also depends on the heading θ"),
-            (np.column_stack([np.eye(2), np.zeros(2)]), "the θ column of G_p is zero: m = (x, y) + r (cos(θ+φ), "
-                                                         "sin(θ+φ)) turns with the heading — differentiate it by θ"),
-            (Gp_theta_sign, "the θ column has the wrong signs: ∂(r cos(θ+φ))/∂θ = −r sin(θ+φ), "
-                            "∂(r sin(θ+φ))/∂θ = +r cos(θ+φ)"),
+            (np.eye(2, 3), "the θ column of G_p is zero: m = (x, y) + r (cos(θ+φ), sin(θ+φ)) turns with the "
+                           "heading — differentiate it by θ"),
+            (exp_Gp * [1.0, 1.0, -1.0], "the θ column has the wrong signs: ∂(r cos(θ+φ))/∂θ = −r sin(θ+φ), "
+                                        "∂(r sin(θ+φ))/∂θ = +r cos(θ+φ)"),
             (exp_Gp.T, "G_p is transposed: it is 2×3, rows (m_x, m_y), columns (x, y, θ)"),
         ])
         compare(G_z, exp_Gz, "G_z = ∂g/∂(r, φ) (eq. 20)", inputs, [
@@ -324,28 +322,31 @@ HINTS = {
          "the heading.",
         "Eq. 17: m = (x + r cos(θ + φ), y + r sin(θ + φ)); G_p is its 2×3 derivative with respect to (x, y, "
          "θ).",
-        "G_p = [[1, 0, −r sin(θ+φ)], [0, 1, r cos(θ+φ)]]; G_z is the 2×2 derivative with respect to (r, φ).",
-        "G_z = [[cos(θ+φ), −r sin(θ+φ)], [sin(θ+φ), r cos(θ+φ)]]: the φ column carries the factor r.",
+        "G_p: differentiate both lines of eq. 17 by x, by y and by θ — only the θ column is not a unit "
+         "vector. G_z is the 2×2 derivative with respect to (r, φ).",
+        "G_z: ∂m/∂r is the unit vector towards the landmark; θ and φ enter eq. 17 only as θ + φ, so ∂m/∂φ "
+         "equals the θ column of your G_p.",
     ],
     "augment": [
-        "The new mean is the old one with m = g(ξ, z) (eq. 17) appended; the covariance grows by two rows and"
-         " two columns.",
+        "The new mean is the old one with m = g(ξ, z) (eq. 17) appended; the covariance grows by two rows "
+         "and two columns.",
         "The new landmark's own block is Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ (eq. 18), with G_p, G_z from "
          "measurement.inverse_observe.",
-        "Its cross-covariance with the whole old state is Σ_mx = G_p Σ_ξ,· (G_p times the robot's rows "
-         "cov[:3, :]), and Σ_xm = Σ_mxᵀ on the other side: the result must stay symmetric.",
-        "The covariance is a block matrix [[Σ, Σ_mxᵀ], [Σ_mx, Σ_m]] of size n + 2: fill the four blocks of a zero "
-         "array, the old Σ unchanged in the top-left.",
+        "Its cross-covariance with the old state comes through the robot alone: G_p times the robot's rows "
+         "of Σ, all n columns of them (not only the robot's three).",
+        "The new covariance has four blocks: the old Σ unchanged, the landmark's Σ_m, and the "
+         "cross-covariance on both sides — let the shapes (2×n and n×2) tell you which goes where, and keep "
+         "it symmetric.",
     ],
     "large_prior_init": [
         "Two steps: first append the landmark as if nothing were known about it, then treat the same "
          "observation as an ordinary re-observation (Probabilistic Robotics, Table 10.1).",
-        "The prior: mean m = g(ξ, z) (eq. 17) appended to the state; covariance [[Σ, 0], [0, prior_var·I]] — "
-         "no cross terms, the update will create them.",
-        "The update is notebook 04's: H_t = H_ν F_i at the new landmark's index n (eq. 14), S = H_t P H_tᵀ + Q, "
-         "K = P H_tᵀ S⁻¹, μ += K ν, P = (I − K H_t) P (eq. 15). The innovation ν is zero: m was placed on z.",
-        "Build the prior as a zero (n+2)×(n+2) array with cov top-left and prior_var·I bottom-right, append m to "
-         "the mean, then reuse notebook 04's update with the new landmark's index n.",
+        "The prior: mean m = g(ξ, z) (eq. 17) appended to the state; covariance [[Σ, 0], [0, prior_var·I]] "
+         "— no cross terms, the update will create them.",
+        "The update is notebook 04's with H_t = H_ν F_i at the new landmark's index n (eq. 14). The "
+         "innovation ν is zero: m was placed on z.",
+        "So only the covariance changes: run one notebook-04 update of the new landmark on the prior state, "
+         "and compare its size with the direct augmentation's.",
     ],
 }
 hint = hint_ladder(HINTS)

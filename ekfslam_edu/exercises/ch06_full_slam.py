@@ -236,19 +236,20 @@ HINTS = {
     "slam_loop": [
         "Go through the frames in time order; before a frame is used, predict with every encoder interval "
          "that ends at or before the frame's time.",
-        "ds_l[i], ds_r[i] is the motion from encoder_t[i] to encoder_t[i+1]: keep the index i of the encoder "
-         "sample the filter is at, and predict while encoder_t[i+1] <= frame_t[k].",
+        "ds_l[i], ds_r[i] is the motion from encoder_t[i] to encoder_t[i+1]: keep the index i of the "
+         "encoder sample the filter is at, and predict while encoder_t[i+1] <= frame_t[k].",
         "slam.predict takes the wheels left first, (ds_l, ds_r). After the predictions, update with every "
          "(marker_id, r, phi) of the frame (slam.update adds a new marker itself).",
-        "After each frame append slam.mean and slam.cov (both are copies) to the two lists, and return them.",
+        "Record the state after each frame, one entry per frame in each of the two lists: check that both "
+         "are as long as frame_t before you run the check.",
     ],
     "landmark_rmse": [
         "Match landmarks by marker id; skip estimated ids that are not in the true map.",
         "For each matched id the error is the distance ‖m̂ − m‖; the RMSE is the square root of the mean "
          "squared distance.",
-        "Average over landmarks, not over x and y separately: √(mean over ids of dx² + dy²).",
-        "Collect the matched ids first, then take the square root of the mean of their squared distances, and "
-         "return it as a plain float.",
+        "Average over landmarks, not over x and y separately: one squared distance per landmark.",
+        "Check by hand on two landmarks 3 cm and 4 cm off: the RMSE is √((9 + 16)/2) cm ≈ 3.5 cm, not 5 cm "
+         "or 2.5 cm; return a plain float in metres.",
     ],
 }
 hint = hint_ladder(HINTS)

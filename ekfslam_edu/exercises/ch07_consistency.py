@@ -134,16 +134,18 @@ HINTS = {
         "The NEES is eᵀ Σ⁻¹ e with e = estimate − truth.",
         "Wrap the heading error to (−π, π] (geometry.wrap_angle): headings π − 0.01 and −π + 0.01 are 0.02 "
          "apart.",
-        "Do not form Σ⁻¹: solve Σ w = e with np.linalg.solve and return e @ w.",
-        "Three steps: the error vector, its heading wrapped (not np.mod, which gives [0, 2π)), then the "
-         "quadratic form with a solve — and return a plain float.",
+        "Do not form Σ⁻¹: solve the linear system Σ w = e (np.linalg.solve) and use w in the quadratic "
+         "form.",
+        "Try it by hand before the check: estimate = truth must give 0, and a heading error of 0.02 across "
+         "±π must give a small number, not one of order (2π)²/σ².",
     ],
     "chi2_bounds": [
         "The average of `runs` independent χ²(dof) values is a χ²(runs·dof) variable divided by runs.",
         "Two-sided at confidence c: put (1 − c)/2 in each tail.",
-        "metrics.chi2_ppf(p, df) gives the quantiles with df = runs·dof; divide both by runs.",
-        "Return the pair (lower, upper): the quantiles at the two tails, with runs·dof degrees of freedom, each "
-         "divided by runs.",
+        "metrics.chi2_ppf(p, df) gives the χ² quantiles; the degrees of freedom are those of the sum, not "
+         "of one run.",
+        "Sanity check: with runs = 1, dof = 3, c = 0.95 the band is χ²(3)'s central 95 %, about 0.22 to "
+         "9.35; with more runs it narrows around dof.",
     ],
 }
 hint = hint_ladder(HINTS)
