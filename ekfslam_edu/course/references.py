@@ -58,6 +58,7 @@ REFERENCES: dict[str, tuple[str, ...]] = {
                      _EX + "ch11_association_real.quality_variant"),
     "jcbb": (_P + "association.jcbb.jcbb", _EX + "ch10_association.jcbb_variant"),
     "kf_1d_step": (_EX + "ch00_introduction.kalman_1d",),
+    "odometry_factor": (_P + "smoothing.custom.odometry_error",),
     "capstone": (_P + "filter.slam.EKFSLAM.predict", _P + "filter.slam.EKFSLAM.update",
                  _P + "filter.textbook.TextbookEKFSLAM.predict", _P + "filter.textbook.TextbookEKFSLAM.update"),
     "offset_edges": (_P + "vision.aruco.offset_edges", _P + "vision.edge_refinement.offset_edges",

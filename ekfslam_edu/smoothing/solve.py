@@ -46,6 +46,26 @@ class Smoothed:
     error: float = math.nan               # the graph's final error (½ Σ whitened residual², GTSAM's)
     last_joint: np.ndarray = None         # (3+2n, 3+2n) joint marginal of the last keyframe's pose and the map
 
+    # the filter's state face (``[x, y, θ, m_1, …]`` at the last keyframe), so reports and exports read either
+    @property
+    def mean(self) -> np.ndarray:
+        return np.concatenate([self.key_poses[-1], self.map_mean])
+
+    @property
+    def cov(self) -> np.ndarray:
+        """The joint marginal of the last pose and the map (a fixed lag: the map's, the pose's block NaN)."""
+        if self.last_joint is not None:
+            return self.last_joint.copy()
+        out = np.full((3 + self.map_mean.size,) * 2, np.nan)
+        out[3:, 3:] = self.map_cov
+        return out
+
+    def index(self, marker_id) -> int:
+        """The row of landmark ``marker_id`` in :attr:`mean` (``ValueError`` if it is not mapped)."""
+        if int(marker_id) not in self.landmark_ids:
+            raise ValueError(f"marker_id: {marker_id} is not in the map")
+        return 3 + 2 * self.landmark_ids.index(int(marker_id))
+
     @property
     def landmarks(self) -> dict:
         return {m: self.map_mean[2 * j:2 * j + 2].copy() for j, m in enumerate(self.landmark_ids)}
@@ -97,7 +117,8 @@ def samples(data: GraphData, key_poses, key_covs):
     return poses, covs
 
 
-def _finish(method, data, graph, values, t0, cost=(), all_keyframes=True) -> Smoothed:
+def finish(method, data, graph, values, t0, cost=(), all_keyframes=True) -> Smoothed:
+    """The :class:`Smoothed` of ``values``: marginals, samples, the graph's error, the time since ``t0``."""
     ids = data.landmark_ids
     key_covs, mean, cov, last_joint = marginals(graph, values, data, ids, all_keyframes)
     key_poses = np.array([as_array(values.atPose2(X(i))) for i in range(data.n_keyframes)])
@@ -121,7 +142,7 @@ def batch(data: GraphData, initial_poses=None, max_iterations: int = 100, all_ke
     params.setRelativeErrorTol(1e-10)
     params.setAbsoluteErrorTol(1e-10)
     values = gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-    return _finish("batch", data, graph, values, t0, all_keyframes=all_keyframes)
+    return finish("batch", data, graph, values, t0, all_keyframes=all_keyframes)
 
 
 def isam2(data: GraphData, relinearize_threshold: float = 1e-3, all_keyframes: bool = True,
@@ -150,7 +171,7 @@ def isam2(data: GraphData, relinearize_threshold: float = 1e-3, all_keyframes: b
     for _ in range(int(final_updates)):
         solver.update()
     values = solver.calculateEstimate()
-    return _finish("isam2", data, solver.getFactorsUnsafe(), values, t0, cost, all_keyframes)
+    return finish("isam2", data, solver.getFactorsUnsafe(), values, t0, cost, all_keyframes)
 
 
 def fixed_lag(data: GraphData, lag: float) -> Smoothed:

@@ -14,7 +14,7 @@ from ekfslam_edu.models import measurement, motion  # noqa: E402
 from ekfslam_edu.runs.events import FRAME, POSE, PREDICT, room_events  # noqa: E402
 from ekfslam_edu.runs.loop import drive  # noqa: E402
 from ekfslam_edu.runs.pipeline import run_slam  # noqa: E402
-from ekfslam_edu.smoothing import estimators, graph, solve  # noqa: E402
+from ekfslam_edu.smoothing import custom, estimators, graph, solve  # noqa: E402
 
 NOISE = {"k": 0.05, "k_r": 0.02, "k_phi": 0.0, "sigma_r_min": 0.01, "sigma_phi_min": 0.02}
 B = 0.3
@@ -124,3 +124,23 @@ def test_bad_input_is_named():
         solve.batch(data, initial_poses=np.zeros((1, 3)))
     with pytest.raises(ValueError, match="method"):
         estimators.smooth(None, events, "ukf")
+
+
+def test_a_hand_written_odometry_factor_gives_gtsams_answer_and_a_wrong_jacobian_another():
+    events = noise_free_events(steps=30)
+    rng = np.random.default_rng(9)
+    noisy = [(e[0], [(o[0], o[1] + 0.01 * rng.standard_normal(), o[2] + 0.01 * rng.standard_normal()) for o in e[1]],
+              e[2], e[3]) if e[0] == FRAME else e for e in events]
+    data = graph.graph_data(noisy, (0.1, -0.2, 0.3), B, NOISE, start_cov=START_COV)
+    ref = solve.batch(data)
+    mine = custom.batch_with_odometry(data, custom.odometry_error)
+    # its noise is rotated by x_i's heading at the start, GTSAM's between factor's moves with x_i: 0.1 mm apart
+    assert np.abs(mine.key_poses - ref.key_poses).max() < 1e-4
+
+    def transposed(xi, xj, rel):
+        e, H_i, H_j = custom.odometry_error(xi, xj, rel)
+        return e, H_i.T, H_j
+    wrong = custom.batch_with_odometry(data, transposed)
+    assert np.abs(wrong.key_poses - ref.key_poses).max() > 1e-3
+    with pytest.raises(ValueError, match="xi"):
+        custom.odometry_error((0, 0), (0, 0, 0), (0, 0, 0))
