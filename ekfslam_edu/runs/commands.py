@@ -2,8 +2,10 @@
 
 ``python -m ekfslam_edu run [PATH] [--observations] [--gate P] [--association {known,nn,jcbb}] [--alpha A]
 [--ambiguity-ratio R|off] [--tentative] [--quality-window N] [--min-observations N] [--robot N] [--noise JSON]
-[--untuned] [--out DIR] [--json PATH] [--export DIR [--force]] [--no-progress]`` — without ids, the summary also gives the same
-rule's precision and recall given the true pose and map (the sensor's limit).
+[--untuned] [--estimator {ekf,batch,isam2}] [--out DIR] [--json PATH] [--export DIR [--force]] [--no-progress]`` — without
+ids, the summary also gives the same rule's precision and recall given the true pose and map (the sensor's limit).
+``--estimator batch|isam2`` re-solves the filter's run as a factor graph (GTSAM, :mod:`ekfslam_edu.smoothing`):
+the same summary, ``--json`` keys and ``--export`` files, NIS ``null`` (a smoother has no innovation).
 
 ``PATH`` is a recorded room run (default the bundled ``data/room``) or an MR.CLAM dataset folder; the
 MR.CLAM options are refused on a room run and ``--observations`` on an MR.CLAM folder. The filter is
@@ -22,7 +24,9 @@ from ekfslam_edu.association import rules as assoc
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.datasets.room import load_run
 from ekfslam_edu.runs import export, mrclam_run, report
+from ekfslam_edu.runs.events import mrclam_events, room_events
 from ekfslam_edu.runs.pipeline import ROOM_FILTER, run_slam
+from ekfslam_edu.smoothing import estimators, graph
 from ekfslam_edu.util import atomic
 from ekfslam_edu.util.cli import Parser, open_probability, positive_float, positive_int, run_command
 
@@ -76,6 +80,9 @@ def parser() -> Parser:
                    help="MR.CLAM: noise file from fit-noise (default data/mrclam6/noise.json)")
     p.add_argument("--untuned", action="store_true",
                    help="MR.CLAM: the untuned reference noise k 0.5, σ_r 0.15 m, σ_φ 0.05 rad, no gate")
+    p.add_argument("--estimator", choices=estimators.ESTIMATORS, default="ekf",
+                   help="ekf (the filter, default), batch (the same data as a factor graph, Levenberg-Marquardt) "
+                        "or isam2 (incremental); batch and isam2 need gtsam and known ids")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -102,6 +109,13 @@ def main(argv) -> int:
                                              tentative=a.tentative)
     except ValueError as exc:
         raise ValueError(f"--association {a.association}: {exc}") from None
+    if a.estimator != "ekf":
+        if a.association != "known":
+            raise ValueError(f"--estimator {a.estimator}: needs known ids (--association known)")
+        try:
+            graph.require_gtsam(f"--estimator {a.estimator}")
+        except ImportError as exc:
+            raise ValueError(str(exc)) from None
     is_mrclam = a.path is not None and Path(a.path).is_dir() and mrclam.detect_layout(a.path) == "mrclam"
     given = [name for name, v in (("--robot", a.robot), ("--noise", a.noise), ("--untuned", a.untuned or None))
              if v is not None]
@@ -134,4 +148,8 @@ def main(argv) -> int:
         result = run_slam(run, use_frames=not a.observations, progress=not a.no_progress, filter_kwargs=kw,
                           association=association)
         figure = out / f"run_{run.name}.png"
+    if a.estimator != "ekf":                          # the same data, re-solved as a factor graph
+        events = mrclam_events(result.stream) if is_mrclam else room_events(run)
+        result = estimators.as_run_result(result, estimators.smooth(result, events, a.estimator))
+        figure = figure.with_name(f"{figure.stem}_{a.estimator}.png")
     return report.write_outputs(result, report.summarize(result), figure, json_path, export_dir, a.force)
