@@ -1,23 +1,22 @@
-"""Which package functions are the answer to which exercise, and the guard that refuses them while grading.
+"""Which package functions are the answer to which exercise.
 
 :data:`REFERENCES` maps an exercise's name (its ``@exercise("…")`` name, stable when chapters are
 renumbered) to the dotted names of the package functions that compute its answer. Two rules use it:
 
 - a check given one of them as the learner's function refuses it in one line (:func:`reference_given`);
-- while ``python -m ekfslam_edu grade`` grades (:func:`install_guards`, then :func:`refusing` around each
-  call of the learner's function), calling one of them from the learner's code raises
-  :class:`ReferenceRefused`, and the check reports the exercise as wrong with that reason.
+- ``python -m ekfslam_edu grade`` runs each exercise's learner code in a sandbox whose copy of the package
+  has that exercise's references physically removed (:mod:`ekfslam_edu.instructor.sandbox`): no guard to
+  switch off, no reload that brings them back.
 
-The check itself still calls them (outside :func:`refusing`) to compute the expected values. A name that
-does not resolve (a module renamed) is skipped; the tests require one that resolves per exercise.
+:func:`refusing` and :class:`ReferenceRefused` remain for :func:`ekfslam_edu.exercises.call`, which catches
+them; nothing raises them any more. A name that does not resolve (a module renamed) is skipped; the tests
+require one that resolves per exercise.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import importlib
-import sys
 
 _P = "ekfslam_edu."
 _EX = _P + "exercises."
@@ -116,49 +115,14 @@ def reference_given(func, exercise: str) -> str | None:
     return None
 
 
-# ------------------------------------------------------------------ while grading
-_state = {"installed": False, "active": None, "hits": None}
-
-
-def install_guards() -> None:
-    """Replace every registered reference, wherever the package binds it by name, by a guard that raises
-    :class:`ReferenceRefused` when called inside :func:`refusing` for its exercise (the grader only)."""
-    if _state["installed"]:
-        return
-    owners: dict[int, set[str]] = {}
-    originals = {}
-    for exercise in REFERENCES:
-        for dotted, obj in _originals(exercise).items():
-            owners.setdefault(id(obj), set()).add(exercise)
-            originals[id(obj)] = (dotted, obj)
-    guards = {key: _guard(obj, dotted.removeprefix(_P), frozenset(owners[key]))
-              for key, (dotted, obj) in originals.items()}
-    for dotted, obj in originals.values():                     # the defining module or class
-        parent = resolve(dotted.rsplit(".", 1)[0])
-        setattr(parent, dotted.rsplit(".", 1)[1], guards[id(obj)])
-    for module in [m for name, m in list(sys.modules.items()) if name.startswith(_P) and m]:
-        for name, value in list(vars(module).items()):          # names bound by `from … import f`
-            if id(value) in guards and value is originals[id(value)][1]:
-                setattr(module, name, guards[id(value)])
-    _state["installed"] = True
-
-
-def _guard(original, name: str, exercises: frozenset):
-    @functools.wraps(original)
-    def guarded(*args, **kwargs):
-        if _state["active"] in exercises:
-            _state["hits"].append(name)
-            raise ReferenceRefused(f"{name} is the package's own answer to this exercise")
-        return original(*args, **kwargs)
-
-    guarded.__graded_original__ = original
-    return guarded
+# ------------------------------------------------------------------ kept for exercises.call
+_state = {"active": None, "hits": None}
 
 
 @contextlib.contextmanager
 def refusing(exercise: str):
-    """Inside the block, the references of ``exercise`` raise :class:`ReferenceRefused` (once guards are
-    installed). Yields the list of the refused references the block called (filled as it runs)."""
+    """Yields the list of refused references the block called: always empty now (the sandbox removes the
+    references instead, see the module docstring)."""
     previous = _state["active"], _state["hits"]
     hits: list[str] = []
     _state["active"], _state["hits"] = exercise, hits
@@ -166,8 +130,3 @@ def refusing(exercise: str):
         yield hits
     finally:
         _state["active"], _state["hits"] = previous
-
-
-def grading() -> bool:
-    """Whether the guards are installed (this process grades)."""
-    return _state["installed"]

@@ -1,16 +1,18 @@
-"""Grade a class: ``python -m ekfslam_edu grade DIR... --out grades.csv [--jobs N] [--timeout S] [--seed K]``.
+"""Grade a class: ``python -m ekfslam_edu grade DIR... --out grades.csv [--jobs N] [--timeout S] [--seed K]
+[--isolation {namespaces,none}]``.
 
 Each ``DIR`` is one learner's copy: a folder of the course's notebooks (or a checkout whose ``notebooks/``
 holds them); the learner is the folder's name. The exercises are read from the instructor notebooks
 (``--notebooks``, the checkout's by default): every function a solution block sits in, with the check its
-cell calls. Each learner is graded by its own process (:mod:`ekfslam_edu.instructor.grade_notebook`): each
-notebook runs in a fresh kernel, then the functions are checked in that process, where no learner code ran,
-on hidden seeded cases, with the package's own answers refusing to be called. ``--timeout`` limits each
-notebook's run and each check; ``--jobs`` learners are graded at once.
+cell calls. Each learner is graded by its own process (:mod:`ekfslam_edu.instructor.grade_notebook`), and
+each exercise of theirs in a sandbox of its own (:mod:`ekfslam_edu.instructor.sandbox`, ``--isolation``):
+the learner's code runs there, the check and its verdict here, with hidden seeded cases in and plain data
+out. ``--timeout`` limits each notebook's run and each check; ``--jobs`` learners are graded at once.
 
 The CSV has one row per learner, notebook and exercise: ``learner,notebook,exercise,status,detail`` with
 status ``passed``, ``not solved``, ``wrong``, ``error`` or ``timeout``. A folder that is not a learner's copy
-gets one line (and one ``error`` row) and the class goes on. The table printed at the end counts the
+gets one line (and one ``error`` row) and the class goes on. Cells are capped and a leading ``= + - @`` is
+quoted, so a spreadsheet never reads a learner's text as a formula. The table printed at the end counts the
 exercises passed per learner and notebook.
 """
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import secrets
 import subprocess
 import sys
@@ -27,7 +30,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from ekfslam_edu.instructor import grade_notebook, student_edition
+from ekfslam_edu.instructor import grade_notebook, sandbox, student_edition
 from ekfslam_edu.util import atomic, cli as _cli
 
 COLUMNS = ("learner", "notebook", "exercise", "status", "detail")
@@ -60,24 +63,30 @@ def learner_folder(path: Path, course) -> Path | None:
     return None
 
 
+def printable(text: str) -> str:
+    """``text`` safe to print and write as UTF-8: a file name's undecodable bytes become ``\\xNN``."""
+    return str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def _learner_names(dirs: list[Path]) -> list[str]:
-    names = [d.resolve().name or str(d) for d in dirs]
-    return [n if names.count(n) == 1 else str(d) for n, d in zip(names, dirs, strict=True)]
+    names = [printable(d.resolve().name or str(d)) for d in dirs]
+    return [n if names.count(n) == 1 else printable(str(d)) for n, d in zip(names, dirs, strict=True)]
 
 
 def _run_worker(spec: dict, limit: float) -> list[dict]:
-    """Grade one learner in a fresh Python process; past ``limit`` seconds it is stopped."""
+    """Grade one learner in a fresh Python process (trusted: the learner's code runs in its sandboxes);
+    past ``limit`` seconds it is stopped."""
     with tempfile.TemporaryDirectory(prefix="grade-") as tmp:
         spec_path, out_path = Path(tmp) / "spec.json", Path(tmp) / "rows.json"
         spec_path.write_text(json.dumps(spec), encoding="utf-8")
         cmd = [sys.executable, "-m", "ekfslam_edu.instructor.grade_notebook", str(spec_path), str(out_path)]
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=limit)
+            proc = subprocess.run(cmd, capture_output=True, timeout=limit)
         except subprocess.TimeoutExpired:
             return _every(spec, "timeout", f"grading this learner took over {limit:g} s")
         if proc.returncode != 0 or not out_path.is_file():
-            last = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
-            return _every(spec, "error", f"the grader failed: {last[:300]}")
+            err = proc.stderr.decode("utf-8", "replace").strip().splitlines()
+            return _every(spec, "error", f"the grader failed: {(err or [f'exit status {proc.returncode}'])[-1][:300]}")
         return json.loads(out_path.read_text(encoding="utf-8"))
 
 
@@ -86,7 +95,8 @@ def _every(spec, status, detail):
             for nb in spec["notebooks"] for e in nb["exercises"]]
 
 
-def grade_class(dirs, course, *, jobs: int = 1, timeout: float = 120.0, seed: int | None = None, say=print):
+def grade_class(dirs, course, *, jobs: int = 1, timeout: float = 120.0, seed: int | None = None, say=print,
+                isolation: str = "namespaces"):
     """Grade every learner folder of ``dirs``; returns the CSV rows (dicts with :data:`COLUMNS`)."""
     dirs = [Path(d) for d in dirs]
     tasks, rows = [], {}
@@ -95,14 +105,14 @@ def grade_class(dirs, course, *, jobs: int = 1, timeout: float = 120.0, seed: in
         folder = learner_folder(d, course) if d.is_dir() else None
         if folder is None:
             why = "no such folder" if not d.exists() else f"not a learner's copy (no notebook of the course in it, e.g. {next(iter(course))})"
-            say(f"{d}: {why}; skipped")
+            say(f"{printable(str(d))}: {why}; skipped")
             rows[learner] = [{"learner": learner, "notebook": "", "exercise": "", "status": "error", "detail": why}]
             continue
-        notebooks = [{"name": name, "path": str(folder / name), "exercises": ex} for name, ex in course.items()]
-        tasks.append((learner, {"notebooks": notebooks, "timeout": timeout, "seed": seed}))
+        notebooks = [{"name": name, "path": os.fsdecode(folder / name), "exercises": ex} for name, ex in course.items()]
+        tasks.append((learner, {"notebooks": notebooks, "timeout": timeout, "seed": seed, "isolation": isolation}))
     if not tasks:
         raise ValueError(f"DIR: none of the {len(dirs)} folder(s) is a learner's copy of the course")
-    limit = timeout * (2 * len(course) + sum(len(e) for e in course.values())) + 120
+    limit = 2 * timeout * sum(len(e) for e in course.values()) + 120
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         results = list(pool.map(lambda t: _run_worker(t[1], limit), tasks))
     for (learner, _), graded in zip(tasks, results, strict=True):
@@ -128,11 +138,22 @@ def table(rows, course) -> str:
     return "\n".join(lines)
 
 
+CELL_LIMIT = 500
+
+
+def cell(value) -> str:
+    """A CSV cell a spreadsheet shows as text: capped, and a leading ``= + - @`` (or tab, CR) quoted with ``'``."""
+    text = printable(" ".join(str(value).split()))
+    if len(text) > CELL_LIMIT:
+        text = text[:CELL_LIMIT] + f" … ({len(text) - CELL_LIMIT} more characters)"
+    return "'" + text if text[:1] in ("=", "+", "-", "@", "\t", "\r") else text
+
+
 def to_csv(rows) -> str:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
     writer.writeheader()
-    writer.writerows(rows)
+    writer.writerows({k: cell(r[k]) for k in COLUMNS} for r in rows)
     return buf.getvalue()
 
 
@@ -150,7 +171,13 @@ def cli(argv) -> int:
                             help="the hidden cases' seed (default: drawn at random and printed)")
         parser.add_argument("--notebooks", default=str(student_edition.NOTEBOOKS),
                             help="the instructor notebooks the exercises are read from (default: the checkout's)")
+        parser.add_argument("--isolation", choices=sandbox.LEVELS, default="namespaces",
+                            help="namespaces (default: each exercise in Linux namespaces, as an unprivileged user "
+                                 "when run as root, with limits) or none (a separate process with limits only)")
         args = _cli.parse_args(parser, argv)
+        if args.isolation == "namespaces" and sandbox.isolation_available() != "namespaces":
+            raise ValueError("--isolation namespaces: this machine cannot make Linux namespaces (unshare failed); "
+                             "grade elsewhere, or accept process limits only with --isolation none")
         if grade_notebook.MISSING:
             raise ValueError(f"grade: {grade_notebook.MISSING} (grading needs the instructor's tools: "
                              "pip install -r requirements-test.txt)")
@@ -158,7 +185,7 @@ def cli(argv) -> int:
         course = course_exercises(args.notebooks)
         seed = secrets.randbelow(2**32) if args.seed is None else args.seed
         start = time.perf_counter()
-        rows = grade_class(args.dirs, course, jobs=args.jobs, timeout=args.timeout, seed=seed)
+        rows = grade_class(args.dirs, course, jobs=args.jobs, timeout=args.timeout, seed=seed, isolation=args.isolation)
         atomic.write_text(out, to_csv(rows))
         seconds = time.perf_counter() - start
         graded = len({r["learner"] for r in rows if r["notebook"]})

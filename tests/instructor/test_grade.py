@@ -1,4 +1,4 @@
-"""``python -m ekfslam_edu grade``: learners' notebooks executed, their functions checked in a clean process."""
+"""``python -m ekfslam_edu grade``: learners' code run in sandboxes, their functions checked outside on plain data."""
 
 from __future__ import annotations
 
@@ -9,20 +9,18 @@ import pkgutil
 import re
 import subprocess
 import sys
-import textwrap
 
 import pytest
 
 from ekfslam_edu import exercises
 from ekfslam_edu.__main__ import main
 from ekfslam_edu.course import references
-from ekfslam_edu.instructor import grade, student_edition
+from ekfslam_edu.instructor import grade, sandbox, student_edition
 from ekfslam_edu.instructor.student_edition import BEGIN, END
 from ekfslam_edu.exercises import ExerciseFailed, ch04_update
 from ekfslam_edu.models import measurement
 
-pytest.importorskip("nbclient")
-pytest.importorskip("cloudpickle")
+pytest.importorskip("IPython")
 
 IMPORTS = "import numpy as np\nfrom ekfslam_edu.exercises import ch04_update\nfrom ekfslam_edu.models import measurement"
 SOLVED = """    x, y, theta = pose
@@ -96,11 +94,11 @@ def test_each_learner_gets_the_status_of_what_their_function_does(graded):
                       "printer": "not solved", "tamper": "wrong", "wrong": "wrong", "broken": "error",
                       "loops": "timeout", "unrelated": "error"}
     assert rows["solved"]["detail"].startswith("✓ observe matches") and rows["solved"]["exercise"] == "observe"
-    for learner in ("delegates", "sneaky"):                     # the package's own answer refused while grading
-        assert "models.measurement.observe, the package's own answer" in rows[learner]["detail"]
+    # the package's own answer is not in the sandbox's copy of the package: calling it fails, naming it
+    assert "models.measurement.observe is the package's own answer to this exercise" in rows["delegates"]["detail"]
     assert "atan2 arguments are swapped" in rows["wrong"]["detail"]
     assert "SyntaxError" in rows["broken"]["detail"] and "not a learner's copy" in rows["unrelated"]["detail"]
-    assert "within 20 s (twice, each in a fresh kernel)" in rows["loops"]["detail"]
+    assert "did not define my_observe within 20 s" in rows["loops"]["detail"]
 
 
 @pytest.mark.slow
@@ -177,34 +175,14 @@ def test_a_check_given_the_package_answer_refuses_it_in_one_line():
     assert ch04_update.check_observe(lambda pose, m: measurement.observe(pose, m))    # outside grading: allowed
 
 
-def test_while_grading_the_references_refuse_only_inside_the_learner_call():
-    script = textwrap.dedent("""
-        from ekfslam_edu.course import references
-        references.install_guards()
-        from ekfslam_edu.exercises import ch04_update, ExerciseFailed
-        from ekfslam_edu.models import measurement
-        import numpy as np
-        z, H = measurement.observe(np.zeros(3), np.array([1.0, 1.0]))     # outside a check: the package works
-        try:
-            ch04_update.check_observe(lambda pose, m: measurement.observe(pose, m))
-        except ExerciseFailed as exc:
-            print("wrong:", exc)
-        from ekfslam_edu.filter.textbook import projection_F_i
-        from ekfslam_edu.models.geometry import wrap_angle
-
-        def my_update(mean, cov, index, z, Q):
-            z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
-            H = H_nu @ projection_F_i(mean.size, index)
-            K = cov @ H.T @ np.linalg.inv(H @ cov @ H.T + Q)
-            nu = z - z_hat
-            nu[1] = wrap_angle(nu[1])
-            out = mean + K @ nu
-            out[2] = wrap_angle(out[2])
-            return out, (np.eye(mean.size) - K @ H) @ cov
-        print("update may use observe:", bool(ch04_update.check_update(my_update)))
-    """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.splitlines()
-    assert lines[0].startswith("wrong: observe calls models.measurement.observe, the package's own answer")
-    assert lines[-1] == "update may use observe: True"
+def test_in_the_sandbox_an_exercise_may_use_the_answers_of_other_exercises(tmp_path):
+    """The copy of the package for 'update' lacks the update's references but keeps observe."""
+    pkg = sandbox.package_copy(tmp_path / "pkg", "update")
+    source = (pkg / "ekfslam_edu" / "filter" / "textbook.py").read_text()
+    assert "filter.textbook.TextbookEKFSLAM.update is the package's own answer" in source
+    assert "own answer" not in (pkg / "ekfslam_edu" / "models" / "measurement.py").read_text()
+    observe = sandbox.package_copy(tmp_path / "pkg2", "observe") / "ekfslam_edu" / "models" / "measurement.py"
+    text = observe.read_text()
+    assert "models.measurement.observe is the package's own answer" in text
+    assert "models.measurement.observe_batch is the package's own answer" in text
+    compile(text, str(observe), "exec")                                  # still a module that imports
