@@ -32,6 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ekfslam_edu.filter.spec import NOISE_KEYS, FilterSpec
 from ekfslam_edu.util.validate import parse_int, parse_real
 from ekfslam_edu.vision.camera import Camera, Observation
 from ekfslam_edu.vision.detect import check_plausible_camera
@@ -44,7 +45,6 @@ TRUTH_COLUMNS = ("t", "x", "y", "theta")
 FRAME_COLUMNS = ("index", "t", "file")
 MARKER_COLUMNS = ("id", "x", "y", "yaw")
 OBSERVATION_COLUMNS = ("frame_index", "t", "id", "r", "phi")
-NOISE_KEYS = ("k", "k_r", "k_phi", "sigma_r_min", "sigma_phi_min")
 _ID = (0, 2 ** 31 - 1, "")
 #: The plausible range of every CSV column and robot.json/camera.json number (the bad-value policy,
 #: data/README.md): outside it a value is a corrupt row, not a measurement, and the file is refused up front.
@@ -218,9 +218,10 @@ class Run:
     metres_per_tick_l: float
     metres_per_tick_r: float
     max_wheel_speed: float
-    noise: dict
+    noise: dict                      # robot.json's "noise" object, as read (NOISE_KEYS)
     observations: Observations
     edge_offset_px: float = 0.0      # camera.json's measured edge correction (aruco.offset_edges), 0 if absent
+    spec: FilterSpec | None = None   # the filter's spec, parsed from ``noise`` once by load_run
 
     @property
     def n_frames(self) -> int:
@@ -363,6 +364,7 @@ def load_run(path=None) -> Run:
     if not isinstance(noise_d, dict):
         raise ValueError(f"{rb_p}: missing object 'noise' with keys {list(NOISE_KEYS)}")
     noise = {k: _number(rb_p, noise_d, k, nonnegative=True) for k in NOISE_KEYS}
+    spec = FilterSpec.from_mapping(noise, f"{rb_p}: noise")
 
     ob_p = path / "observations.csv"
     ob = _read_csv(ob_p, OBSERVATION_COLUMNS, integer=("frame_index", "id"))
@@ -391,5 +393,5 @@ def load_run(path=None) -> Run:
         a.setflags(write=False)
     return Run(name=path.name, path=path, frame_paths=frame_paths, camera=camera, marker_length=marker_length,
                aruco_dictionary=dictionary, markers=markers, marker_yaws=yaws, wheelbase=wheelbase,
-               metres_per_tick_l=mpt_l, metres_per_tick_r=mpt_r, max_wheel_speed=v_max, noise=noise,
+               metres_per_tick_l=mpt_l, metres_per_tick_r=mpt_r, max_wheel_speed=v_max, noise=noise, spec=spec,
                observations=observations, edge_offset_px=float(edge_offset), **arrays)

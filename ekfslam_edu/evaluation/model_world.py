@@ -22,9 +22,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ekfslam_edu.filter.spec import NOISE_KEYS
 from ekfslam_edu.models.geometry import wrap_angle
-from ekfslam_edu.models.measurement import noise_std_batch, observe_batch
+from ekfslam_edu.models.measurement import observe_batch
 from ekfslam_edu.models.motion import odometry_step_batch
+from ekfslam_edu.models.noise import RangeBearing, WheelSlip
 
 
 @dataclass(frozen=True)
@@ -61,8 +63,7 @@ class WorldConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
-        for name in ("k", "k_r", "k_phi", "sigma_r_min", "sigma_phi_min", "min_range",
-                     "ring_inner", "ring_outer"):
+        for name in (*NOISE_KEYS, "min_range", "ring_inner", "ring_outer"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0, got {v!r}")
@@ -78,8 +79,17 @@ class WorldConfig:
 
     def filter_params(self) -> dict:
         """The :class:`EKFSLAM` keyword arguments that match this world exactly."""
-        return dict(wheelbase=self.wheelbase, k=self.k, k_r=self.k_r, k_phi=self.k_phi,
-                    sigma_r_min=self.sigma_r_min, sigma_phi_min=self.sigma_phi_min)
+        return dict(wheelbase=self.wheelbase, **{name: getattr(self, name) for name in NOISE_KEYS})
+
+    @property
+    def odometry(self) -> WheelSlip:
+        """The world's odometry noise model (the filter's by default)."""
+        return WheelSlip(self.k)
+
+    @property
+    def sensor(self) -> RangeBearing:
+        """The world's range-bearing noise model, eq. 10 with floors."""
+        return RangeBearing(self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)
 
 
 #: A harder, longer world in which EKF-SLAM's heading overconfidence (Bailey et al. 2006; Huang et al.
@@ -159,7 +169,7 @@ def simulate_world(seed: int = 0, n_steps: int | None = None, n_landmarks: int |
     P0 = np.diag(std0 ** 2)
 
     # truth: start ~ N(pose0, P0); true wheel displacements = measured + N(0, Σ_u(measured))
-    true_controls = controls + rng.standard_normal((R, T, 2)) * (cfg.k * np.abs(controls))
+    true_controls = controls + cfg.odometry.sample(rng, controls[:, 0], controls[:, 1], size=(R,))
     true_poses = np.empty((R, T + 1, 3))
     true_poses[:, 0] = pose0 + rng.standard_normal((R, 3)) * std0
     true_poses[:, 0, 2] = wrap_angle(true_poses[:, 0, 2])
@@ -170,9 +180,8 @@ def simulate_world(seed: int = 0, n_steps: int | None = None, n_landmarks: int |
     # observations from the true poses after each step
     r, phi = observe_batch(true_poses[:, 1:], landmarks)            # (R, T, N)
     seen = (r >= cfg.min_range) & (r <= cfg.max_range) & (np.abs(phi) <= 0.5 * cfg.fov)
-    s_r, s_phi = noise_std_batch(r, phi, cfg.k_r, cfg.k_phi, cfg.sigma_r_min, cfg.sigma_phi_min)
-    v = rng.standard_normal((R, T, cfg.n_landmarks, 2))
-    z = np.stack([r + s_r * v[..., 0], wrap_angle(phi + s_phi * v[..., 1])], axis=-1)
+    v = cfg.sensor.sample(rng, r, phi)                              # (R, T, N, 2): eq. 10's errors
+    z = np.stack([r + v[..., 0], wrap_angle(phi + v[..., 1])], axis=-1)
     seen &= z[..., 0] > 0                                           # a range must stay positive
     z[~seen] = np.nan
     return World(cfg, int(seed), landmarks, controls, pose0, P0, true_controls, true_poses, seen, z)

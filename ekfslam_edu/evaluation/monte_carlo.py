@@ -29,8 +29,10 @@ from tqdm.auto import tqdm
 
 from ekfslam_edu.evaluation import metrics
 from ekfslam_edu.evaluation.model_world import HARD_CONFIG, World, WorldConfig, simulate_world
-from ekfslam_edu.filter.build import VARIANTS
+from ekfslam_edu.filter.build import make_filter
+from ekfslam_edu.filter.linearisation import BY_NAME
 from ekfslam_edu.filter.slam import EKFSLAM
+from ekfslam_edu.filter.spec import SPEC_KEYS, FilterSpec
 from ekfslam_edu.models.motion import odometry_step_batch
 from ekfslam_edu.util.cli import Parser, nonnegative_float, open_probability, positive_float, positive_int
 
@@ -54,11 +56,14 @@ def run_filter(world: World, run: int = 0, filter_kwargs: dict | None = None) ->
 
     The filter gets the world's measured controls and observations and, unless ``filter_kwargs``
     overrides them, the world's own noise constants (:meth:`WorldConfig.filter_params`);
-    ``filter_kwargs['filter']`` names a variant (a key of :data:`ekfslam_edu.filter.build.VARIANTS`).
+    ``filter_kwargs['filter']`` names a linearisation (a key of :data:`ekfslam_edu.filter.linearisation.BY_NAME`);
+    the spec's keys build a :class:`~ekfslam_edu.filter.spec.FilterSpec`, the others are the filter's options.
     """
     params = world.config.filter_params()
     params.update(filter_kwargs or {})
-    slam = VARIANTS[params.pop("filter", "ekf")](world.pose0, world.P0, **params)
+    wheelbase = params.pop("wheelbase")
+    spec = FilterSpec.from_mapping({k: params.pop(k) for k in list(params) if k in SPEC_KEYS}, "filter_kwargs")
+    slam = make_filter(spec, world.pose0, wheelbase, pose_cov=world.P0, **params)
     T = world.n_steps
     poses = np.empty((T + 1, 3))
     covs = np.empty((T + 1, 3, 3))
@@ -249,7 +254,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="scale the filter's k against the world's (< 1: overconfident odometry)")
     p.add_argument("--no-floors", action="store_true",
                    help="filter uses eq. 10 with floors 0 (the world keeps its floors)")
-    p.add_argument("--filter", choices=sorted(VARIANTS), default="ekf",
+    p.add_argument("--filter", choices=sorted(BY_NAME), default="ekf",
                    help="the filter variant: ekf (default), invariant (right-invariant EKF), fej (first-estimate Jacobians)")
     p.add_argument("--window", type=positive_int, default=100, help="sliding window of the horizon (default 100 steps)")
     p.add_argument("--confidence", type=open_probability, default=0.95, help="two-sided band probability (default 0.95)")

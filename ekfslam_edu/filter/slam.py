@@ -14,28 +14,34 @@ full matrices; the tests require both to agree to 1e-9.
 
 Arguments are checked once, here, at the public methods; every step computes the new state first,
 checks that it is finite, and only then commits it — a rejected call leaves the filter bit-identical.
+A configured filter (:func:`ekfslam_edu.filter.build.make_filter`) also has a linearisation
+(:mod:`~ekfslam_edu.filter.linearisation`: standard, FEJ, right-invariant), typed noise models
+(:mod:`ekfslam_edu.models.noise`) and optionally a bias block right after the pose
+(:mod:`~ekfslam_edu.filter.bias`): ``X = [ξ, b, m_1, …]``.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+from dataclasses import replace
 
 import numpy as np
 
-from ekfslam_edu.util import validate as _validate
-from ekfslam_edu.models import chi2, measurement, motion
+from ekfslam_edu.filter import bias as biases
 from ekfslam_edu.filter import numerics
-from ekfslam_edu.util.validate import covariance, finite_array, finite_scalar, nonnegative_scalar, positive_scalar
-from ekfslam_edu.models.geometry import wrap_angle
+from ekfslam_edu.filter.bias import BiasBlock
+from ekfslam_edu.filter.linearisation import Standard
 from ekfslam_edu.filter.results import ObservationRefused, UpdateResult
+from ekfslam_edu.filter.state import LANDMARK_DIM, POSE_DIM, StateStore
+from ekfslam_edu.models import chi2, measurement, motion
+from ekfslam_edu.models.geometry import wrap_angle
+from ekfslam_edu.models.noise import RangeBearing, WheelSlip
+from ekfslam_edu.util import validate as _validate
+from ekfslam_edu.util.validate import covariance, finite_array, finite_scalar, nonnegative_scalar, positive_scalar
 
-__all__ = ["EKFSLAM", "UpdateResult", "chi2_gate_2dof", "POSE_DIM", "LANDMARK_DIM"]
+__all__ = ["EKFSLAM", "UpdateResult", "ObservationRefused", "chi2_gate_2dof", "POSE_DIM", "LANDMARK_DIM"]
 
-POSE_DIM = 3
-LANDMARK_DIM = 2
-
-# kept under their old names for callers of the filter layer
 check_marker_id = _validate.marker_id
 check_measurement_cov = _validate.measurement_cov
 
@@ -57,7 +63,13 @@ def _finite(*arrays) -> bool:
     return True
 
 
-class EKFSLAM:
+def _model_field(model: str, name: str, doc: str) -> property:
+    """A noise constant as a property: read from the model ``model``; set by replacing the model (checked)."""
+    return property(lambda self: getattr(getattr(self, model), name),
+                    lambda self, v: setattr(self, model, replace(getattr(self, model), **{name: v})), doc=doc)
+
+
+class EKFSLAM(StateStore):
     """EKF-SLAM for a differential-drive robot observing point landmarks by range and bearing.
 
     Parameters
@@ -69,9 +81,9 @@ class EKFSLAM:
     wheelbase : float
         ``b`` in metres (eq. 1).
     k : float
-        Odometry error growth: ``Σ_u = diag((kΔs_l)², (kΔs_r)²)``.
+        Odometry error growth: ``Σ_u = diag((kΔs_l)², (kΔs_r)²)`` (:class:`~ekfslam_edu.models.noise.WheelSlip`).
     k_r, k_phi, sigma_r_min, sigma_phi_min : float
-        Measurement noise model, eq. 10 with floors (see :func:`measurement.measurement_noise`).
+        Measurement noise model, eq. 10 with floors (:class:`~ekfslam_edu.models.noise.RangeBearing`).
     gate_probability : float, optional
         If given (e.g. 0.999), re-observations whose NIS exceeds the 2-dof χ² quantile are rejected.
     joseph : bool
@@ -82,6 +94,8 @@ class EKFSLAM:
         A *new* landmark seen closer than this (metres, default :attr:`MIN_LANDMARK_RANGE`) is
         rejected: at a tiny range the bearing is meaningless and the landmark's Jacobians blow up
         every later update. Re-observations are not limited.
+
+    :meth:`from_models` builds the same filter from noise models, a linearisation and a bias block.
     """
 
     #: Default closest range (m) at which a new landmark is accepted (a camera cannot resolve closer).
@@ -89,18 +103,41 @@ class EKFSLAM:
     #: Largest |φ| (rad) accepted: beyond it the float spacing of φ exceeds 1e-10 rad and the angle is noise.
     MAX_ABS_BEARING = 1e6
 
-    def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase, k, k_r, k_phi,
-                 sigma_r_min=0.0, sigma_phi_min=0.0, gate_probability=None, joseph=False, capacity=16,
-                 min_landmark_range=MIN_LANDMARK_RANGE):
+    def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase: float, k: float, k_r: float,
+                 k_phi: float, sigma_r_min: float = 0.0, sigma_phi_min: float = 0.0,
+                 gate_probability: float | None = None, joseph: bool = False, capacity: int = 16,
+                 min_landmark_range: float = MIN_LANDMARK_RANGE):
+        odometry = WheelSlip(nonnegative_scalar(k, "k"))
+        sensor = RangeBearing(*(nonnegative_scalar(v, name) for v, name in (
+            (k_r, "k_r"), (k_phi, "k_phi"), (sigma_r_min, "sigma_r_min"), (sigma_phi_min, "sigma_phi_min"))))
+        self._setup(pose, pose_cov, wheelbase, odometry, sensor, Standard, None, gate_probability, joseph,
+                    capacity, min_landmark_range)
+
+    @classmethod
+    def from_models(cls, pose, pose_cov=None, *, wheelbase: float, odometry, sensor: RangeBearing,
+                    linearisation: type[Standard] = Standard, bias: BiasBlock | None = None,
+                    gate_probability: float | None = None, joseph: bool = False, capacity: int = 16,
+                    min_landmark_range: float = MIN_LANDMARK_RANGE) -> EKFSLAM:
+        """The filter with an odometry noise model (``cov(ds_l, ds_r, dt)``), a range-bearing model, a
+        linearisation class (:mod:`~ekfslam_edu.filter.linearisation`) and an optional :class:`BiasBlock`."""
+        if not isinstance(sensor, RangeBearing):
+            raise TypeError(f"sensor must be a RangeBearing noise model, got {type(sensor).__name__}")
+        if not (isinstance(linearisation, type) and issubclass(linearisation, Standard)):
+            raise TypeError(f"linearisation must be a class of filter.linearisation, got {linearisation!r}")
+        if bias is not None and not isinstance(bias, BiasBlock):
+            raise TypeError(f"bias must be a BiasBlock or None, got {type(bias).__name__}")
+        self = cls.__new__(cls)
+        self._setup(pose, pose_cov, wheelbase, odometry, sensor, linearisation, bias, gate_probability, joseph,
+                    capacity, min_landmark_range)
+        return self
+
+    def _setup(self, pose, pose_cov, wheelbase, odometry, sensor, linearisation, bias, gate_probability,
+               joseph, capacity, min_landmark_range) -> None:
         pose = finite_array(pose, "pose", (3,))
         pose[2] = wrap_angle(float(pose[2]))
         pose_cov = np.zeros((3, 3)) if pose_cov is None else covariance(pose_cov, "pose_cov", 3)
         self.wheelbase = positive_scalar(wheelbase, "wheelbase")
-        self.k = nonnegative_scalar(k, "k")
-        self.k_r = nonnegative_scalar(k_r, "k_r")
-        self.k_phi = nonnegative_scalar(k_phi, "k_phi")
-        self.sigma_r_min = nonnegative_scalar(sigma_r_min, "sigma_r_min")
-        self.sigma_phi_min = nonnegative_scalar(sigma_phi_min, "sigma_phi_min")
+        self.odometry, self.sensor, self.bias_block = odometry, sensor, bias
         self.min_landmark_range = positive_scalar(min_landmark_range, "min_landmark_range")
         if gate_probability is None:
             self.gate = None
@@ -112,92 +149,33 @@ class EKFSLAM:
         self.joseph = _validate.boolean(joseph, "joseph")
         if isinstance(capacity, bool) or not isinstance(capacity, numbers.Integral) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
+        self._allocate(pose, pose_cov, bias, int(capacity))
+        self._point_rows: dict[int, np.ndarray] = {}    # n → rows of x, y of the robot and every landmark
+        self.linearisation = linearisation(self._mu[:3].copy())
 
-        size = POSE_DIM + LANDMARK_DIM * int(capacity)
-        self._mu = np.zeros(size)
-        self._store = np.zeros(numerics.row_length(size) ** 2)   # Σ: a C-contiguous (ld, ld) array at its start
-        ld = numerics.row_length(POSE_DIM)
-        self._cov = self._store[: ld * ld].reshape(ld, ld)
-        self._mu[:3] = pose
-        self._cov[:3, :3] = pose_cov
-        self._n = POSE_DIM          # active state dimension
-        self._slots: dict[int, int] = {}   # marker id -> landmark slot (0, 1, …) in order first seen
-        self._scratch = None                    # n x n work space, only for the Joseph form
+    # ------------------------------------------------------------ the noise constants (views of the models)
+    k = _model_field("odometry", "k", "The odometry model's ``k`` (``σ = k|Δs|`` per wheel).")
+    k_r = _model_field("sensor", "k_r", "eq. 10's range coefficient.")
+    k_phi = _model_field("sensor", "k_phi", "eq. 10's bearing coefficient.")
+    sigma_r_min = _model_field("sensor", "sigma_r_min", "The range noise floor (m).")
+    sigma_phi_min = _model_field("sensor", "sigma_phi_min", "The bearing noise floor (rad).")
 
-    # ------------------------------------------------------------ read-only views (copies)
-    @property
-    def n_landmarks(self) -> int:
-        return len(self._slots)
-
-    @property
-    def state_dim(self) -> int:
-        return self._n
-
-    @property
-    def mean(self) -> np.ndarray:
-        """A copy of the state mean ``X`` (length ``3 + 2N``)."""
-        return self._mu[: self._n].copy()
-
-    @property
-    def cov(self) -> np.ndarray:
-        """A copy of the state covariance ``Σ`` (``(3+2N) x (3+2N)``)."""
-        return self._cov[: self._n, : self._n].copy()
-
-    @property
-    def pose(self) -> np.ndarray:
-        return self._mu[:3].copy()
-
-    @property
-    def pose_cov(self) -> np.ndarray:
-        return self._cov[:3, :3].copy()
-
-    @property
-    def landmark_ids(self) -> list[int]:
-        """Marker ids in state order (the order first seen)."""
-        return list(self._slots)
-
-    @property
-    def landmarks(self) -> dict[int, np.ndarray]:
-        """``{marker_id: (m_x, m_y)}`` for every mapped marker."""
-        return {mid: self._mu[self._index(mid): self._index(mid) + 2].copy() for mid in self._slots}
-
-    def index(self, marker_id) -> int:
-        """Row of ``m_x`` of ``marker_id`` in the state vector (``m_y`` is the next row)."""
-        marker_id = check_marker_id(marker_id)
-        if marker_id not in self._slots:
-            raise KeyError(f"marker {marker_id} is not in the map (known: {sorted(self._slots)})")
-        return self._index(marker_id)
-
-    def _index(self, marker_id: int) -> int:
-        return POSE_DIM + LANDMARK_DIM * self._slots[marker_id]
-
-    def landmark_cov(self, marker_id) -> np.ndarray:
-        i = self.index(marker_id)
-        return self._cov[i:i + 2, i:i + 2].copy()
-
-    def noise(self, r, phi) -> np.ndarray:
+    def noise(self, r: float, phi: float) -> np.ndarray:
         """The filter's measurement noise ``Q`` for an observation ``(r, φ)`` (eq. 10 with floors, φ wrapped)."""
-        return measurement.measurement_noise(r, phi, self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)
+        return self.sensor.cov(r, phi)
 
-    def _noise(self, r: float, phi: float) -> np.ndarray:
-        return measurement.measurement_noise_unchecked(r, phi, self.k_r, self.k_phi, self.sigma_r_min, self.sigma_phi_min)
-
-    # ------------------------------------------------------------ linearisation points (variants override)
-    def _motion_jacobian(self, new_pose, G_xi):
-        """``G_ξ`` (eq. 3) the prediction uses; a variant may evaluate it elsewhere (FEJ)."""
-        return G_xi
-
-    def _observation(self, i, z_hat, H_nu, cols):
-        """``(ẑ, H, cols)`` the update of the landmark at row ``i`` uses (eq. 11-14): ``H`` acts on the state
-        columns ``cols``. A variant may evaluate ``H_ν`` elsewhere (FEJ) or add sensor-bias columns."""
-        return z_hat, H_nu, cols
-
-    def _landmark_jacobian(self, m, G_p):
-        """``G_p`` (eq. 19) a new landmark ``m`` is initialised with; a variant may evaluate it elsewhere."""
-        return G_p
+    # ------------------------------------------------------------ the observation model (with the biases)
+    def _observation(self, marker_id: int, i: int, z_hat, H_nu):
+        """``(ẑ, H, cols)`` of the landmark at row ``i``: ``H`` (eq. 13-14, at the linearisation's point, with
+        the bias block's columns if any) acts on the state columns ``cols``."""
+        H_nu = self.linearisation.observation_jacobian(marker_id, H_nu)
+        if self.bias_block is None:
+            return z_hat, H_nu, [0, 1, 2, i, i + 1]
+        z_b, D, H_b = biases.bias_jacobian(z_hat, self._mu[biases.SENSOR_ROWS])
+        return z_b, np.hstack((D @ H_nu, H_b)), [0, 1, 2, i, i + 1, 3, 4, 5, 6]
 
     # ------------------------------------------------------------ for data association (no state change)
-    def predicted_observation(self, marker_id, Q=None):
+    def predicted_observation(self, marker_id: int, Q=None):
         """``(ẑ, S)`` of a mapped marker: the expected ``(r, φ)`` and its innovation covariance.
 
         ``S = H Σ Hᵀ + Q`` (eq. 14-15) with ``Q`` from the noise model at ``ẑ`` unless given. Data
@@ -206,60 +184,48 @@ class EKFSLAM:
         """
         i = self.index(marker_id)
         Q = None if Q is None else check_measurement_cov(Q)
-        cols = [0, 1, 2, i, i + 1]
         z_hat, H_nu = measurement.observe(self._mu[:3], self._mu[i:i + 2])
-        z_hat, H_nu, cols = self._observation(i, z_hat, H_nu, cols)
+        z_hat, H_nu, cols = self._observation(int(marker_id), i, z_hat, H_nu)
         if Q is None:
-            Q = self._noise(float(z_hat[0]), float(z_hat[1]))
+            Q = self.sensor.cov_unchecked(float(z_hat[0]), float(z_hat[1]))
         S = H_nu @ self._cov[np.ix_(cols, cols)] @ H_nu.T + Q
         return z_hat, 0.5 * (S + S.T)
 
-    def remove_landmark(self, marker_id) -> None:
-        """Delete a landmark from the state (its rows and columns of ``X`` and ``Σ``), O(n²).
-
-        Marginalising a Gaussian is just dropping its rows and columns; data association uses it to
-        discard provisional landmarks that were never confirmed (Probabilistic Robotics, 10.3.3).
-        """
-        i = self.index(marker_id)
-        n = self._n
-        keep = np.r_[0:i, i + 2:n]
-        self._mu[:n - 2] = self._mu[keep]
-        self._cov[:n - 2, :n - 2] = self._cov[np.ix_(keep, keep)]
-        self._mu[n - 2:n] = 0.0
-        self._cov[n - 2:n, :] = 0.0
-        self._cov[:, n - 2:n] = 0.0
-        removed = self._slots.pop(int(marker_id))
-        for mid, slot in self._slots.items():
-            if slot > removed:
-                self._slots[mid] = slot - 1
-        self._n = n - 2
-
     # ------------------------------------------------------------ prediction, eq. 5-8
-    def predict(self, ds_l, ds_r) -> None:
-        """Move the robot by wheel displacements ``ds_l``, ``ds_r`` (metres).
+    def predict(self, ds_l: float, ds_r: float, dt: float | None = None) -> None:
+        """Move the robot by wheel displacements ``ds_l``, ``ds_r`` (metres) over ``dt`` seconds (``None``: unknown).
 
         The pose moves by eq. 1 (the mean prediction, eq. 5); the covariance follows eq. 6 (with ``G_t``, eq. 7, and
-        ``G_u = F G_u′``, eq. 8) in blocks: ``Σ_ξξ ← G_ξ Σ_ξξ G_ξᵀ + G_u′ Σ_u G_u′ᵀ`` (``Σ_u``, eq. 2) and
-        ``Σ_ξm ← G_ξ Σ_ξm``; the map block is untouched.
+        ``G_u = F G_u′``, eq. 8) in blocks: ``Σ_ξξ ← G_ξ Σ_ξξ G_ξᵀ + G_u′ Σ_u G_u′ᵀ`` (``Σ_u``: the odometry
+        model's ``cov(ds_l, ds_r, dt)``, eq. 2) and ``Σ_ξm ← G_ξ Σ_ξm``; the map block is untouched.
+        With the wheels' scale biases, eq. 1 runs on ``(1 + s) Δs`` and eq. 6 gains their columns.
         """
         ds_l, ds_r = finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r")
-        n, P = self._n, self._cov
+        dt = None if dt is None else nonnegative_scalar(dt, "dt")
+        wheels = self.bias_block is not None and self.bias_block.has_wheels
+        n, P, mu = self._n, self._cov, self._mu
+        dl, dr = (ds_l * (1.0 + mu[7]), ds_r * (1.0 + mu[8])) if wheels else (ds_l, ds_r)
         with np.errstate(over="ignore", invalid="ignore"):
-            new_pose, G_xi, G_u = motion.odometry_step_unchecked(self._mu[:3], ds_l, ds_r, self.wheelbase)
-            G_xi = self._motion_jacobian(new_pose, G_xi)
-            sigma_u = motion.control_covariance_unchecked(ds_l, ds_r, self.k)
+            new_pose, G_xi, G_u = motion.odometry_step_unchecked(mu[:3], dl, dr, self.wheelbase)
+            G_xi = self.linearisation.motion_jacobian(new_pose, G_xi)
+            sigma_u = self.odometry.cov_unchecked(dl, dr, dt)
             robot = G_xi @ P[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T           # eq. 6, robot block
             cross = G_xi @ P[:3, 3:n]                                            # eq. 6, robot-map block
         if not _finite(new_pose, robot, cross):
             raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
-                             f"or the filter's wheelbase={self.wheelbase!r}, k={self.k!r} are too extreme")
-        self._mu[:3] = new_pose
+                             f"or the filter's wheelbase={self.wheelbase!r}, odometry={self.odometry!r} are too extreme")
+        if wheels:
+            A, P_ss = P[:3, biases.WHEEL_ROWS].copy(), P[biases.WHEEL_ROWS, biases.WHEEL_ROWS].copy()
+        mu[:3] = new_pose
         P[:3, :3] = 0.5 * (robot + robot.T)
         P[:3, 3:n] = cross
         P[3:n, :3] = cross.T
+        if wheels:
+            biases.add_wheel_scales(P, n, G_xi, G_u * np.array([ds_l, ds_r]), A, P_ss)
+        self.linearisation.predicted(mu[:3])
 
     # ------------------------------------------------------------ update / augmentation
-    def refusal(self, r: float, phi: float, new: bool = True):
+    def refusal(self, r: float, phi: float, new: bool = True) -> tuple[str, str] | None:
         """``None`` if an observation ``(r, φ)`` is usable, else ``(reason, message)`` — what :meth:`update`
         raises as :class:`ObservationRefused` (``new``: it would found a landmark)."""
         if not (math.isfinite(r) and math.isfinite(phi)):
@@ -274,7 +240,7 @@ class EKFSLAM:
                                                    f"{self.min_landmark_range!r} m: too close to initialise a landmark")
         return None
 
-    def update(self, marker_id, r, phi, Q=None) -> UpdateResult:
+    def update(self, marker_id: int, r: float, phi: float, Q=None) -> UpdateResult:
         """Use one observation ``(r, φ)`` of marker ``marker_id``.
 
         A known id gives an EKF update (eq. 14-15); a new id is added to the map (eq. 17-20).
@@ -288,8 +254,8 @@ class EKFSLAM:
         if refused is not None:
             raise ObservationRefused(*refused)
         z = np.array([r, wrap_angle(phi)])
-        Q = self._noise(r, float(z[1])) if Q is None else check_measurement_cov(Q)   # float products: inf, no raise
-        if not math.isfinite(Q[0, 0] + Q[1, 1]):
+        Q = self.sensor.cov_unchecked(r, float(z[1])) if Q is None else check_measurement_cov(Q)
+        if not math.isfinite(Q[0, 0] + Q[1, 1]):        # float products: inf, no raise
             raise ObservationRefused("noise overflows", f"the noise model's Q at r={r!r} overflows: "
                                      f"k_r={self.k_r!r}, k_phi={self.k_phi!r} or r are too large")
         if marker_id in self._slots:
@@ -301,9 +267,8 @@ class EKFSLAM:
         """eq. 14-15 with ``H_t = H_ν F_i``, using only the five columns of Σ that ``F_i`` picks."""
         n, mu, P = self._n, self._mu, self._cov
         i = self._index(marker_id)
-        cols = [0, 1, 2, i, i + 1]                               # the columns H_t = H_ν F_i touches (eq. 14)
         z_hat, H_nu = measurement.observe_unchecked(mu[:3], mu[i:i + 2])   # ẑ and H_ν (eq. 11-13)
-        z_hat, H_nu, cols = self._observation(i, z_hat, H_nu, cols)
+        z_hat, H_nu, cols = self._observation(marker_id, i, z_hat, H_nu)  # the columns H_t = H_ν F_i touches (eq. 14)
         nu = z - z_hat
         nu[1] = wrap_angle(float(nu[1]))
         with np.errstate(over="ignore", invalid="ignore"):
@@ -322,12 +287,21 @@ class EKFSLAM:
                             z_hat=z_hat, innovation=nu, S=S, nis=nis)
 
     def _commit_correction(self, new_mu, K, W, H_nu, cols, Q, marker_id) -> None:
-        """``μ ← μ + K ν`` and ``Σ ← Σ − K S Kᵀ = Σ − W Wᵀ`` (or the Joseph form), after checking they are finite."""
-        n, P = self._n, self._cov
+        """``μ ← μ + K ν`` and ``Σ ← Σ − K S Kᵀ = Σ − W Wᵀ`` (or the Joseph form), after checking they are finite;
+        then the linearisation's own step (the invariant retraction). Consider mode keeps the biases."""
+        n, P, h = self._n, self._cov, self._head
         # W Wᵀ = K S Kᵀ ≤ Σ, so finite W and K mean Σ − W Wᵀ cannot overflow
         if not _finite(new_mu, K):
             raise ValueError(f"the update with marker {marker_id} gives a non-finite state: "
                              "the observation or Q is too extreme")
+        consider = self.bias_block is not None and self.bias_block.consider
+        if consider:                                  # Schmidt: zero gain for the biases ...
+            new_mu[3:h] = self._mu[3:h]
+            keep_P = P[3:h, 3:h].copy()
+        rows = self._point_rows.get(n)
+        if rows is None:
+            rows = self._point_rows[n] = np.r_[0, 1, h:n]
+        saved = self.linearisation.before_correction(self._mu, new_mu, rows)
         new_mu[2] = wrap_angle(float(new_mu[2]))
         if self.joseph:
             out = self._joseph_scratch(n)
@@ -338,22 +312,29 @@ class EKFSLAM:
         else:
             numerics.symmetric_downdate(P, W, n)
         self._mu[:n] = new_mu
-
-    def _joseph_scratch(self, n) -> np.ndarray:
-        if self._scratch is None or self._scratch.shape[0] < n:
-            self._scratch = np.empty((self._cov.shape[0], self._cov.shape[0]))
-        return self._scratch[:n, :n]
+        if saved is not None:
+            self.linearisation.after_correction(saved, self._mu, P, n, rows)
+        if consider:
+            P[3:h, 3:h] = keep_P                      # ... so P_bb stays; P_ab − W_a W_bᵀ is already right
 
     def _augment(self, marker_id: int, z: np.ndarray, Q: np.ndarray) -> None:
         """eq. 17-20: append ``m = g(ξ, z)`` (eq. 17) with ``Σ_m = G_p Σ_ξ G_pᵀ + G_z Q G_zᵀ`` (eq. 18; ``G_p``,
-        ``G_z``: eq. 19-20) and ``Σ_mx = G_p Σ_ξ,·`` (unnumbered in the article)."""
+        ``G_z``: eq. 19-20) and ``Σ_mx = G_p Σ_ξ,·`` (unnumbered in the article); with a bias block on the
+        de-biased ``z_c``, ``Q_c`` plus the bias terms (:mod:`~ekfslam_edu.filter.bias`)."""
         n = self._n
+        if self.bias_block is not None:
+            b = self._mu[biases.SENSOR_ROWS].copy()
+            z, dzc_db = biases.debias(z, b)
+            Dinv = np.diag([1.0 / (1.0 + b[1]), 1.0 / (1.0 + b[3])])
+            Q = Dinv @ Q @ Dinv
         with np.errstate(over="ignore", invalid="ignore"):
             m, G_p, G_z = measurement.inverse_observe_unchecked(self._mu[:3], float(z[0]), float(z[1]))   # eq. 17, 19-20
-            G_p = self._landmark_jacobian(m, G_p)
+            G_p = self.linearisation.landmark_jacobian(m, G_p)
             cross = G_p @ self._cov[:3, :n]                  # Σ_mx (2 x n): correlation with everything
             block = G_p @ self._cov[:3, :3] @ G_p.T + G_z @ Q @ G_z.T        # Σ_m (eq. 18)
             block = 0.5 * (block + block.T)
+            if self.bias_block is not None:
+                cross, block = biases.landmark_bias_terms(self._cov, n, G_p, G_z @ dzc_db, cross, block)
         if not _finite(m, cross, block):
             raise ValueError(f"new marker {marker_id} (r={z[0]!r}, phi={z[1]!r}) gives a non-finite "
                              "landmark or covariance: the observation or Q is too extreme")
@@ -364,17 +345,9 @@ class EKFSLAM:
         P[n:n + 2, :n] = cross
         P[:n, n:n + 2] = cross.T
         P[n:n + 2, n:n + 2] = block
-        self._slots[marker_id] = (n - POSE_DIM) // LANDMARK_DIM
+        self._slots[marker_id] = (n - self._head) // LANDMARK_DIM
         self._n = n + 2
+        self.linearisation.added(marker_id, m)
 
-    def _grow(self) -> None:
-        """Room for one more landmark: Σ re-laid with longer rows, in a store of double the capacity once
-        the store is full (both amortised O(n) per landmark; no per-landmark vstack)."""
-        n, size, store = self._n, self._mu.size, self._store
-        if n + LANDMARK_DIM > size:
-            size = POSE_DIM + 2 * (size - POSE_DIM)
-            mu, store = np.zeros(size), np.zeros(numerics.row_length(size) ** 2)
-            mu[:n] = self._mu[:n]
-            self._mu = mu
-        self._cov = numerics.lay_out(store, self._cov, n, numerics.row_length(n + LANDMARK_DIM))
-        self._store, self._scratch = store, None
+    def _removed(self, marker_id: int) -> None:
+        self.linearisation.removed(marker_id)

@@ -98,3 +98,39 @@ def se2_from_se3(T) -> np.ndarray:
     """Planar pose ``(x, y, yaw)`` of a 4x4 transform whose z axis is (close to) vertical."""
     T = np.asarray(T, dtype=float)
     return np.array([T[0, 3], T[1, 3], float(np.arctan2(T[1, 0], T[0, 0]))])
+
+
+# ---------------------------------------------------------------- SE(2) exponential, left Jacobian, retraction
+def se2_left_jacobian_terms(a: float) -> tuple[float, float]:
+    """``(sin a / a, (1 − cos a) / a)``, the two entries of :func:`se2_left_jacobian` (series below 1e-6)."""
+    if abs(a) < 1e-6:
+        return 1.0 - a * a / 6.0, 0.5 * a
+    return math.sin(a) / a, (1.0 - math.cos(a)) / a
+
+
+def se2_left_jacobian(a: float) -> np.ndarray:
+    """``V(a) = (sin a / a) I + ((1 − cos a) / a) J``, ``J = [[0, −1], [1, 0]]``: the translation part of
+    SE(2)'s exponential (its left Jacobian's position block)."""
+    s, c = se2_left_jacobian_terms(a)
+    return np.array([[s, -c], [c, s]])
+
+
+def se2_exp(xi) -> np.ndarray:
+    """SE(2)'s exponential of the tangent vector ``ξ = (ρ_x, ρ_y, a)``: the pose ``(V(a) ρ, a)``."""
+    rho_x, rho_y, a = (float(v) for v in xi)
+    s, c = se2_left_jacobian_terms(a)
+    return np.array([s * rho_x - c * rho_y, c * rho_x + s * rho_y, wrap_angle(a)])
+
+
+def se2_retract_points(qx, qy, dx, dy, a: float):
+    """The right-invariant retraction ``exp(ξ) χ̂`` of a set of points rotated together with a heading.
+
+    For points ``q`` (arrays ``qx``, ``qy``), an additive correction ``δ_q = (dx, dy)`` and a heading
+    correction ``a``: ``ξ_q = δ_q − a J q``, ``q ← R(a) q + V(a) ξ_q`` (equals ``q + δ_q`` to first order).
+    Returns the new ``(x, y)`` arrays; the heading itself moves by ``a``.
+    """
+    vs, vc = se2_left_jacobian_terms(a)
+    c, s = math.cos(a), math.sin(a)
+    xi_x, xi_y = dx + a * qy, dy - a * qx                  # ξ_q = δ_q − a J q
+    return (c * qx - s * qy + vs * xi_x - vc * xi_y,
+            s * qx + c * qy + vc * xi_x + vs * xi_y)

@@ -13,6 +13,7 @@ import numpy as np
 
 from ekfslam_edu.util.validate import finite_array, finite_scalar, nonnegative_scalar
 from ekfslam_edu.models.geometry import wrap_angle
+from ekfslam_edu.models.noise import RangeBearing
 
 #: Ranges below this (metres) are rejected: the bearing of a landmark under the robot is undefined.
 MIN_RANGE = 1e-9
@@ -71,7 +72,8 @@ def observe_batch(poses, landmarks):
     return np.hypot(dx, dy), wrap_angle(np.arctan2(dy, dx) - poses[..., 2])
 
 
-def measurement_noise(r, phi, k_r, k_phi, sigma_r_min=0.0, sigma_phi_min=0.0) -> np.ndarray:
+def measurement_noise(r: float, phi: float, k_r: float, k_phi: float, sigma_r_min: float = 0.0,
+                      sigma_phi_min: float = 0.0) -> np.ndarray:
     """Measurement noise ``Q = diag(σ_r², σ_φ²)``: eq. 10 with optional floors.
 
     ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ |φ|, σ_φ,min)`` with ``φ`` wrapped to (-π, π] first
@@ -87,17 +89,15 @@ def measurement_noise(r, phi, k_r, k_phi, sigma_r_min=0.0, sigma_phi_min=0.0) ->
                               nonnegative_scalar(sigma_phi_min, "sigma_phi_min"))
 
 
-def measurement_noise_unchecked(r, phi, k_r, k_phi, sigma_r_min, sigma_phi_min) -> np.ndarray:
-    """:func:`measurement_noise` unchecked; ``phi`` already wrapped. Products, not ``**``: overflow gives inf."""
-    sigma_r = max(k_r * r, sigma_r_min)
-    sigma_phi = max(k_phi * abs(phi), sigma_phi_min)
-    return np.array([[sigma_r * sigma_r, 0.0], [0.0, sigma_phi * sigma_phi]])
+def measurement_noise_unchecked(r: float, phi: float, k_r: float, k_phi: float, sigma_r_min: float,
+                                sigma_phi_min: float) -> np.ndarray:
+    """:func:`measurement_noise` with ``r``, ``phi`` unchecked (``phi`` wrapped): :class:`RangeBearing`'s ``cov``."""
+    return RangeBearing(k_r, k_phi, sigma_r_min, sigma_phi_min).cov_unchecked(r, phi)
 
 
-def noise_std_batch(r, phi, k_r, k_phi, sigma_r_min, sigma_phi_min):
+def noise_std_batch(r, phi, k_r: float, k_phi: float, sigma_r_min: float, sigma_phi_min: float):
     """eq. 10 with floors on arrays: ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ|φ|, σ_φ,min)`` (φ wrapped)."""
-    return (np.maximum(k_r * np.asarray(r, dtype=float), sigma_r_min),
-            np.maximum(k_phi * np.abs(wrap_angle(phi)), sigma_phi_min))
+    return RangeBearing(k_r, k_phi, sigma_r_min, sigma_phi_min).std(r, phi)
 
 
 def inverse_observe(pose, r, phi):

@@ -20,6 +20,7 @@ import numpy as np
 
 from ekfslam_edu.util.validate import finite_array, finite_scalar, nonnegative_scalar, positive_scalar
 from ekfslam_edu.models.geometry import wrap_angle
+from ekfslam_edu.models.noise import WheelSlip
 
 
 def wheel_displacements(delta_ticks_l, delta_ticks_r, metres_per_tick_l: float, metres_per_tick_r: float):
@@ -108,21 +109,21 @@ def odometry_step_batch(poses, ds_l, ds_r, wheelbase) -> np.ndarray:
     return out
 
 
-def control_covariance(ds_l, ds_r, k):
+def control_covariance(ds_l: float, ds_r: float, k: float) -> np.ndarray:
     """Control noise ``Σ_u = diag((k Δs_l)², (k Δs_r)²)`` (eq. 2; ordered like ``u = [Δs_l, Δs_r]``,
     the article prints it right wheel first).
 
     ``k`` is the dimensionless error growth: the standard deviation of a wheel's displacement is
-    ``k`` times the displacement, so a robot standing still is certain of standing still.
+    ``k`` times the displacement, so a robot standing still is certain of standing still
+    (:class:`ekfslam_edu.models.noise.WheelSlip`, the model this evaluates).
     """
     return control_covariance_unchecked(finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r"),
                                nonnegative_scalar(k, "k"))
 
 
 def control_covariance_unchecked(ds_l: float, ds_r: float, k: float) -> np.ndarray:
-    """:func:`control_covariance` unchecked (products, not ``**``: an overflow gives inf, not an exception)."""
-    sl, sr = k * ds_l, k * ds_r
-    return np.array([[sl * sl, 0.0], [0.0, sr * sr]])
+    """:func:`control_covariance` with ``ds_l``, ``ds_r`` unchecked (``WheelSlip(k).cov_unchecked``)."""
+    return WheelSlip(k).cov_unchecked(ds_l, ds_r)
 
 
 def dead_reckoning(start_pose, ds_l, ds_r, wheelbase) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ekfslam_edu.association.rules import KnownAssociation
 from ekfslam_edu.evaluation.association_eval import AssociationLog
 from ekfslam_edu.filter.results import ObservationRefused
 from ekfslam_edu.runs.events import FRAME, POSE, PREDICT
@@ -77,7 +78,7 @@ def drive(slam, events, association=None, record_frames: bool = False, record_co
             else:
                 # without ids any observation may found a landmark: screen it as a new one; with ids only
                 # an unmapped id founds one
-                mapped = set(slam.landmark_ids) if association.name == "known" else set()
+                mapped = set(slam.landmark_ids) if isinstance(association, KnownAssociation) else set()
                 keep = [slam.refusal(float(o[1]), float(o[2]), new=o[0] not in mapped) for o in obs]
                 for refused in keep:
                     if refused is not None:

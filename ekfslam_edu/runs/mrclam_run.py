@@ -22,9 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ekfslam_edu.association.rules import KnownAssociation
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.evaluation import metrics
-from ekfslam_edu.filter.build import NOISE_KEYS, filter_options, make_filter
+from ekfslam_edu.filter.build import make_filter
+from ekfslam_edu.filter.spec import FILTER_KEYS, NOISE_KEYS, FilterSpec
 from ekfslam_edu.models.motion import dead_reckoning
 from ekfslam_edu.runs.events import mrclam_events
 from ekfslam_edu.runs.loop import drive
@@ -59,22 +61,14 @@ def load_noise(path=None, without_ids: bool = False) -> dict:
     rec = d.get("recommended") if isinstance(d, dict) else None
     if not isinstance(rec, dict):
         raise ValueError(f"{path}: missing object 'recommended' with keys {list(NOISE_KEYS)}")
-    out = {}
-    for key in NOISE_KEYS:
-        v = rec.get(key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise ValueError(f"{path}: recommended {key!r} must be a finite number ≥ 0, got {v!r}")
-        out[key] = float(v)
-    g = rec.get("gate_probability")
-    if g is not None and (isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g < 1):
-        raise ValueError(f"{path}: recommended 'gate_probability' must be null or in (0, 1), got {g!r}")
-    out["gate_probability"] = None if g is None else float(g)
+    spec = FilterSpec.from_mapping(rec, f"{path}: recommended").to_mapping()     # the one parser of the filter's keys
+    out = {key: spec[key] for key in (*NOISE_KEYS, "gate_probability")}
     for key, default in CALIBRATION_DEFAULTS.items():
         v = rec.get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ValueError(f"{path}: recommended {key!r} must be a finite number, got {v!r}")
         out[key] = float(v)
-    out.update(filter_options(rec, str(path)))           # the filter variant and its bias states, if any
+    out.update({key: spec[key] for key in FILTER_KEYS if rec.get(key) is not None and key in spec})   # the variant, its biases
     if without_ids:
         k = (d.get("consistency") or {}).get("k_residual")
         if k is not None:
@@ -106,7 +100,7 @@ def _aligned_position_rmse(est, truth) -> float:
     return metrics.position_rmse(metrics.apply_alignment_2d(R, t, est[:, :2]), truth[:, :2])
 
 
-def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: bool = False,
+def run_mrclam(robot: mrclam.MrclamRobot, noise: dict | None = None, stream=None, progress: bool = False,
                association=None) -> RunResult:
     """EKF-SLAM over one MR.CLAM robot; returns a :class:`~ekfslam_edu.runs.result.RunResult`.
 
@@ -117,14 +111,12 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise=None, stream=None, progress: boo
     scored against the barcodes' ids; nn and jcbb gate inside the associator, so the filter has no gate.
     """
     noise = dict(load_noise() if noise is None else noise)
-    missing = [k for k in NOISE_KEYS if k not in noise]
-    if missing:
-        raise ValueError(f"noise: missing keys {missing}")
+    spec = FilterSpec.from_mapping(noise, "noise")
     stream = calibrate(robot, noise).events() if stream is None else stream
     start = robot.truth_at(stream.t[0])
-    own_gate = association is None or association.name == "known"
-    slam = make_filter(noise, pose=start, wheelbase=robot.wheelbase,
-                       gate_probability=noise.get("gate_probability") if own_gate else None)
+    own_gate = association is None or isinstance(association, KnownAssociation)
+    slam = make_filter(spec, pose=start, wheelbase=robot.wheelbase,
+                       gate_probability=spec.gate_probability if own_gate else None)
     bar = None
     if progress:
         from tqdm.auto import tqdm

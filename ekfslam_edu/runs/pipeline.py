@@ -6,15 +6,17 @@ used right after the last encoder sample with ``t ≤ t_f``), drives the filter 
 (:func:`~ekfslam_edu.runs.loop.drive`) and returns a :class:`~ekfslam_edu.runs.result.RunResult`. The
 observations come from the frames (:mod:`ekfslam_edu.runs.frames`) or the precomputed
 ``observations.csv``. The filter starts at the ground-truth start pose with zero covariance (the map
-frame *is* the start pose) and uses the run's recommended noise (``run.noise``), built by
-:func:`ekfslam_edu.filter.build.make_filter`. :mod:`ekfslam_edu.runs.report` summarises and draws it.
+frame *is* the start pose) and uses the run's filter spec (``run.spec``, parsed from ``robot.json``),
+built by :func:`ekfslam_edu.filter.build.make_filter`. :mod:`ekfslam_edu.runs.report` summarises and draws it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ekfslam_edu.filter.build import NOISE_KEYS, make_filter
+from ekfslam_edu.filter.build import make_filter
+from ekfslam_edu.filter.slam import EKFSLAM
+from ekfslam_edu.filter.spec import SPEC_KEYS
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.models.motion import dead_reckoning
 from ekfslam_edu.runs.events import room_events
@@ -24,13 +26,14 @@ from ekfslam_edu.runs.replay import sensor_limit
 from ekfslam_edu.runs.result import RunResult
 
 
-def room_filter(run, filter_kwargs=None):
-    """The filter a room run starts with: ``run.noise`` updated by ``filter_kwargs``, at the true start pose."""
-    config = dict(run.noise)
-    config.update(filter_kwargs or {})
-    options = {k: v for k, v in config.items() if k not in NOISE_KEYS}      # the gate, joseph=…: the filter's own
-    return make_filter(config, pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase,
-                       **options)
+def room_filter(run, filter_kwargs: dict | None = None) -> EKFSLAM:
+    """The filter a room run starts with, at the true start pose: ``run.spec`` with the spec's keys of
+    ``filter_kwargs`` changed (``filter``, ``bias``, ``gate_probability``, ``k``, …); its other keys
+    (``joseph=…``) are the filter's options."""
+    kw = dict(filter_kwargs or {})
+    changes = {k: kw.pop(k) for k in list(kw) if k in SPEC_KEYS}
+    spec = run.spec.replaced(changes, "filter_kwargs") if changes else run.spec
+    return make_filter(spec, pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **kw)
 
 
 #: The filter ``run`` uses on a room run (the course's chapters use the textbook EKF, run_slam's default):

@@ -6,13 +6,22 @@ import pytest
 
 from ekfslam_edu.filter import bias as bias_mod
 from ekfslam_edu.filter import build
-from ekfslam_edu.filter.bias import BiasEKFSLAM, BiasInvariantEKFSLAM
+from ekfslam_edu.filter import linearisation as lin
+from ekfslam_edu.filter.bias import BiasBlock
 from ekfslam_edu.filter.slam import EKFSLAM
+from ekfslam_edu.models.noise import RangeBearing, WheelSlip
 from ekfslam_edu.models import jacobians, measurement, motion
 from ekfslam_edu.models.geometry import wrap_angle
 from tests.filter.test_slam import PARAMS, drive
 
 PRIOR = (0.05, 0.03, 0.03, 0.02)
+
+
+def with_bias(prior, linearisation=lin.Standard, consider=False):
+    """The filter with PARAMS' noise models, ``linearisation`` and a bias block of std-devs ``prior``."""
+    return EKFSLAM.from_models((0.0, 0.0, 0.0), wheelbase=PARAMS["wheelbase"], odometry=WheelSlip(PARAMS["k"]),
+                               sensor=RangeBearing.from_mapping(PARAMS), linearisation=linearisation,
+                               bias=BiasBlock(prior, consider=consider))
 
 
 def biased_h(x):
@@ -89,7 +98,7 @@ class LiteralBiasEKF:
 
 @pytest.mark.parametrize("prior", [PRIOR, PRIOR + (0.02, 0.03)])
 def test_bias_filter_equals_the_literal_dense_filter(prior):
-    fast, lit = BiasEKFSLAM(**PARAMS, bias_prior_std=prior), LiteralBiasEKF(**PARAMS, std=prior)
+    fast, lit = with_bias(prior), LiteralBiasEKF(**PARAMS, std=prior)
     drive([fast, lit], seed=12, steps=300, n_landmarks=12)
     np.testing.assert_allclose(fast.mean, lit.X, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.cov, lit.P, rtol=0, atol=1e-9)
@@ -117,10 +126,10 @@ def biased_world_drive(filters, true_bias, seed=13, steps=1500, n_landmarks=10, 
     return world
 
 
-@pytest.mark.parametrize("cls", [BiasEKFSLAM, BiasInvariantEKFSLAM])
-def test_the_biases_are_estimated_online_and_the_map_improves(cls):
+@pytest.mark.parametrize("linearisation", [lin.Standard, lin.RightInvariant])
+def test_the_biases_are_estimated_online_and_the_map_improves(linearisation):
     true_bias = np.array([0.06, 0.02, 0.03, 0.0])
-    est, plain = cls(**PARAMS, bias_prior_std=PRIOR), EKFSLAM(**PARAMS)
+    est, plain = with_bias(PRIOR, linearisation), EKFSLAM(**PARAMS)
     world = biased_world_drive([est, plain], true_bias)
     b, sd = np.array(list(est.bias.values())), np.sqrt(np.diag(est.bias_cov))
     assert np.all(np.abs(b - true_bias) < 3 * sd)
@@ -130,7 +139,7 @@ def test_the_biases_are_estimated_online_and_the_map_improves(cls):
 
 
 def test_consider_keeps_the_biases_and_widens_the_innovations():
-    con = BiasEKFSLAM(**PARAMS, bias_prior_std=PRIOR, consider=True)
+    con = with_bias(PRIOR, consider=True)
     plain = EKFSLAM(**PARAMS)
     biased_world_drive([con, plain], np.array([0.06, 0.02, 0.03, 0.0]), steps=300)
     assert list(con.bias.values()) == [0.0, 0.0, 0.0, 0.0]
@@ -145,20 +154,21 @@ def test_consider_keeps_the_biases_and_widens_the_innovations():
 @pytest.mark.parametrize("name", ["ekf", "invariant", "fej"])
 def test_make_filter_builds_bias_variants_with_the_public_face(name, mode):
     cfg = {k: PARAMS[k] for k in build.NOISE_KEYS}
-    f = build.make_filter(dict(cfg, filter=name, bias=mode, bias_prior_std=PRIOR), (0, 0, 0), 0.3)
+    spec = build.FilterSpec.from_mapping(dict(cfg, filter=name, bias=mode, bias_prior_std=PRIOR))
+    f = build.make_filter(spec, (0, 0, 0), 0.3)
     drive([f], seed=14, steps=200, n_landmarks=8)
     assert f.n_landmarks == len(f.landmark_ids) == len(f.landmarks) == 8
-    assert all(m >= 0 for m in f.landmark_ids) and f.state_dim == 7 + 16
+    assert f.state_dim == 7 + 16 and f.bias_cov.shape == (4, 4)
+    assert all(f.index(m) >= 7 for m in f.landmark_ids)         # the block's own rows 3-6 come first
+    assert f.bias_block.consider == (mode == "consider")
     P = f.cov
     assert np.array_equal(P, P.T) and np.linalg.eigvalsh(P).min() > -1e-12
-    with pytest.raises(ValueError, match="reserved"):
-        f.update(bias_mod.RESERVED_IDS[0], 1.0, 0.0)
-    with pytest.raises(ValueError, match="bias_prior_std"):
-        build.make_filter(dict(cfg, bias=mode), (0, 0, 0), 0.3)
+    with pytest.raises(ValueError, match="noise.json: 'bias' needs 'bias_prior_std'"):
+        build.FilterSpec.from_mapping(dict(cfg, bias=mode), "noise.json")
 
 
 def test_the_wheel_scales_are_estimated_online():
-    est = BiasInvariantEKFSLAM(**PARAMS, bias_prior_std=PRIOR + (0.05, 0.05))
+    est = with_bias(PRIOR + (0.05, 0.05), lin.RightInvariant)
     biased_world_drive([est], np.zeros(4), steps=1500, wheel_scale=(0.04, -0.03))
     b, sd = np.array(list(est.bias.values())), np.sqrt(np.diag(est.bias_cov))
     assert np.all(np.abs(b[4:] - [0.04, -0.03]) < 3 * sd[4:]) and np.all(sd[4:] < 0.01)

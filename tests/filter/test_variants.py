@@ -7,14 +7,20 @@ import numpy as np
 import pytest
 
 from ekfslam_edu import EKFSLAM
-from ekfslam_edu.filter import build, invariant
-from ekfslam_edu.filter.fej import FEJEKFSLAM
-from ekfslam_edu.filter.invariant import InvariantEKFSLAM
+from ekfslam_edu.filter import build
+from ekfslam_edu.filter import linearisation as lin
+from ekfslam_edu.filter.spec import FilterSpec
 from ekfslam_edu.models import jacobians, measurement, motion
 from ekfslam_edu.models.geometry import wrap_angle
 from tests.filter.test_slam import PARAMS, drive
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
+
+
+def variant(linearisation, **options):
+    """The filter with PARAMS' noise and ``linearisation`` (a class of filter.linearisation), at the origin."""
+    spec = FilterSpec.from_mapping(dict(PARAMS, filter=linearisation.name))
+    return build.make_filter(spec, (0.0, 0.0, 0.0), PARAMS["wheelbase"], **options)
 
 
 def rot(a):
@@ -34,7 +40,7 @@ def group_exp(xi, X):
 
 def T_of(X):
     T = np.eye(X.size)
-    T[:, 2] += invariant.anchor(X)
+    T[:, 2] += lin.anchor(X)
     return T
 
 
@@ -95,14 +101,14 @@ class LiteralInvariantEKF:
 
 
 def test_invariant_filter_equals_the_literal_right_invariant_ekf():
-    fast, lit = InvariantEKFSLAM(**PARAMS), LiteralInvariantEKF(**PARAMS)
+    fast, lit = variant(lin.RightInvariant), LiteralInvariantEKF(**PARAMS)
     drive([fast, lit], seed=4, steps=300, n_landmarks=15)
     np.testing.assert_allclose(fast.mean, lit.X, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.cov, lit.cov, rtol=0, atol=1e-9)
 
 
 def test_invariant_differs_from_the_standard_filter_only_in_the_update():
-    ekf, inv = EKFSLAM(**PARAMS), InvariantEKFSLAM(**PARAMS)
+    ekf, inv = EKFSLAM(**PARAMS), variant(lin.RightInvariant)
     for f in (ekf, inv):
         f.update(1, 2.0, 0.3)                         # augmentation: eq. 17-20 in both
         for _ in range(50):
@@ -116,14 +122,14 @@ def test_invariant_differs_from_the_standard_filter_only_in_the_update():
 def test_anchor_is_the_derivative_of_the_group_exponential():
     X = np.random.default_rng(5).normal(size=9)
     jacobians.assert_jacobian(lambda xi: group_exp(xi, X), T_of(X), np.zeros(9), "T = ∂exp(ξ)χ/∂ξ")
-    jacobians.assert_jacobian(lambda d: invariant.retract(X, d), np.eye(9), np.zeros(9), "∂retract/∂δ")
+    jacobians.assert_jacobian(lambda d: lin.retract(X, d), np.eye(9), np.zeros(9), "∂retract/∂δ")
 
 
 def test_retract_is_the_group_exponential_of_the_invariant_error():
     rng = np.random.default_rng(6)
     X, delta = rng.normal(size=7), 0.5 * rng.normal(size=7)
     xi = np.linalg.solve(T_of(X), delta)
-    np.testing.assert_allclose(invariant.retract(X, delta), group_exp(xi, X), atol=1e-12)
+    np.testing.assert_allclose(lin.retract(X, delta), group_exp(xi, X), atol=1e-12)
 
 
 def test_invariant_observation_jacobian_has_no_heading_column():
@@ -147,18 +153,19 @@ def nullspace(pos, lms):
 
 
 def test_fej_keeps_the_global_rotation_and_translation_unobservable():
-    f = FEJEKFSLAM(**PARAMS)
+    f = variant(lin.FirstEstimates)
     drive([f], seed=8, steps=100, n_landmarks=6)
-    first = [f.first_estimates[i] for i in f.landmark_ids]
-    p0 = f.propagated_position
+    fej = f.linearisation
+    first = [fej.first_estimates[i] for i in f.landmark_ids]
+    p0 = fej.propagated_position
     N0 = nullspace(p0, first)
     for mid in f.landmark_ids:                         # H N = 0 for every landmark
         i = f.index(mid)
         H = np.zeros((2, f.state_dim))
-        H[:, [0, 1, 2, i, i + 1]] = f.jacobian_at_first_estimates(mid)
+        H[:, [0, 1, 2, i, i + 1]] = fej.jacobian_at_first_estimates(mid)
         np.testing.assert_allclose(H @ N0, 0.0, atol=1e-12)
     new, G, _ = motion.odometry_step(f.pose, 0.04, 0.06, PARAMS["wheelbase"])
-    G = f._motion_jacobian(new, G)
+    G = fej.motion_jacobian(new, G)
     G_t = np.eye(f.state_dim)
     G_t[:3, :3] = G
     np.testing.assert_allclose(G_t @ N0, nullspace(new[:2], first), atol=1e-12)   # G_t N_k = N_{k+1}
@@ -166,17 +173,18 @@ def test_fej_keeps_the_global_rotation_and_translation_unobservable():
 
 
 def test_fej_jacobians_are_the_model_jacobians_at_the_first_estimates():
-    f = FEJEKFSLAM(**PARAMS)
+    f = variant(lin.FirstEstimates)
     drive([f], seed=9, steps=30, n_landmarks=4)
     mid = f.landmark_ids[0]
-    x0 = np.concatenate((f.propagated_position, [0.0], f.first_estimates[mid]))
+    fej = f.linearisation
+    x0 = np.concatenate((fej.propagated_position, [0.0], fej.first_estimates[mid]))
     g = lambda x: measurement.observe_unchecked(x[:3], x[3:])[0]
-    jacobians.assert_jacobian(g, f.jacobian_at_first_estimates(mid), x0, "FEJ H_ν", angle_outputs=[1])
+    jacobians.assert_jacobian(g, fej.jacobian_at_first_estimates(mid), x0, "FEJ H_ν", angle_outputs=[1])
 
 
 @pytest.mark.parametrize("name", ["invariant", "fej"])
 def test_variant_covariance_stays_symmetric_psd_over_a_long_run(name):
-    f = build.VARIANTS[name](**PARAMS)
+    f = variant(lin.BY_NAME[name])
     drive([f], seed=10, steps=3000, n_landmarks=30, obs_per_step=4)
     P = f.cov
     assert np.array_equal(P, P.T)
@@ -185,7 +193,7 @@ def test_variant_covariance_stays_symmetric_psd_over_a_long_run(name):
 
 @pytest.mark.parametrize("name", ["invariant", "fej"])
 def test_variant_keeps_the_public_face(name):
-    f = build.VARIANTS[name](**PARAMS)
+    f = variant(lin.BY_NAME[name])
     drive([f], seed=11, steps=40, n_landmarks=5)
     mid = f.landmark_ids[0]
     z_hat, S = f.predicted_observation(mid)
@@ -197,10 +205,17 @@ def test_variant_keeps_the_public_face(name):
     assert f.landmark_ids[-1] == mid
 
 
-def test_make_filter_picks_the_variant_by_configuration():
+def test_make_filter_picks_the_linearisation_by_the_spec():
     cfg = {k: PARAMS[k] for k in build.NOISE_KEYS}
-    assert type(build.make_filter(cfg, (0, 0, 0), 0.3)) is EKFSLAM
-    assert type(build.make_filter(dict(cfg, filter="invariant"), (0, 0, 0), 0.3)) is InvariantEKFSLAM
-    assert type(build.make_filter(dict(cfg, filter="fej"), (0, 0, 0), 0.3)) is FEJEKFSLAM
-    with pytest.raises(ValueError, match="filter"):
-        build.make_filter(dict(cfg, filter="ukf"), (0, 0, 0), 0.3)
+    for name, cls in (("ekf", lin.Standard), ("invariant", lin.RightInvariant), ("fej", lin.FirstEstimates)):
+        f = build.make_filter(FilterSpec.from_mapping(dict(cfg, filter=name)), (0, 0, 0), 0.3)
+        assert type(f) is EKFSLAM and type(f.linearisation) is cls
+    with pytest.raises(ValueError, match="robot.json: 'filter' must be one of"):
+        FilterSpec.from_mapping(dict(cfg, filter="ukf"), "robot.json")
+
+
+def test_the_standard_spec_is_the_learners_filter_bit_for_bit():
+    spec = FilterSpec.from_mapping({k: PARAMS[k] for k in build.NOISE_KEYS})
+    built, learner = build.make_filter(spec, (0, 0, 0), PARAMS["wheelbase"]), EKFSLAM(**PARAMS)
+    drive([built, learner], seed=3, steps=200, n_landmarks=8)
+    assert np.array_equal(built.mean, learner.mean) and np.array_equal(built.cov, learner.cov)

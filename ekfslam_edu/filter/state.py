@@ -1,0 +1,140 @@
+"""The filter's state storage: preallocated buffers, the index of every block, and read-only views.
+
+``X = [ξ, b, m_1, …, m_N]``: the pose ``ξ`` (3 rows), the bias block ``b`` (0, 4 or 6 rows, its own index:
+rows ``3 … head − 1``) and the landmarks in the order first seen (2 rows each, from row ``head``). The
+mean and covariance live in buffers that grow geometrically (:func:`ekfslam_edu.filter.numerics.lay_out`);
+every view is a copy. :class:`~ekfslam_edu.filter.slam.EKFSLAM` is the filter on top.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ekfslam_edu.filter import numerics
+from ekfslam_edu.filter.bias import BIAS_NAMES
+from ekfslam_edu.util.validate import marker_id as check_marker_id
+
+POSE_DIM = 3
+LANDMARK_DIM = 2
+
+
+class StateStore:
+    """The buffers and views of a filter's state (``_mu``, ``_cov``, ``_n``, ``_slots``, ``_head``)."""
+
+    def _allocate(self, pose: np.ndarray, pose_cov: np.ndarray, bias, capacity: int) -> None:
+        """Buffers for ``capacity`` landmarks after the pose and the bias block ``bias`` (or ``None``)."""
+        self._head = POSE_DIM + (0 if bias is None else bias.dim)   # rows before the first landmark
+        size = self._head + LANDMARK_DIM * capacity
+        self._mu = np.zeros(size)
+        self._store = np.zeros(numerics.row_length(size) ** 2)   # Σ: a C-contiguous (ld, ld) array at its start
+        ld = numerics.row_length(self._head)
+        self._cov = self._store[: ld * ld].reshape(ld, ld)
+        self._mu[:3] = pose
+        self._cov[:3, :3] = pose_cov
+        if bias is not None:
+            self._mu[3:self._head] = bias.prior_mean
+            self._cov[3:self._head, 3:self._head] = np.diag(np.square(bias.prior_std))
+        self._n = self._head        # active state dimension
+        self._slots: dict[int, int] = {}   # marker id -> landmark slot (0, 1, …) in order first seen
+        self._scratch = None                    # n x n work space, only for the Joseph form
+
+    # ------------------------------------------------------------ read-only views (copies)
+    @property
+    def n_landmarks(self) -> int:
+        return len(self._slots)
+
+    @property
+    def state_dim(self) -> int:
+        return self._n
+
+    @property
+    def mean(self) -> np.ndarray:
+        """A copy of the state mean ``X`` (length ``3 + 2N``, plus the bias block's rows after the pose)."""
+        return self._mu[: self._n].copy()
+
+    @property
+    def cov(self) -> np.ndarray:
+        """A copy of the state covariance ``Σ`` (``(3+2N) x (3+2N)``, plus the bias block)."""
+        return self._cov[: self._n, : self._n].copy()
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self._mu[:3].copy()
+
+    @property
+    def pose_cov(self) -> np.ndarray:
+        return self._cov[:3, :3].copy()
+
+    @property
+    def bias(self) -> dict[str, float]:
+        """The bias estimates ``{name: value}`` (:data:`~ekfslam_edu.filter.bias.BIAS_NAMES`; empty without a block)."""
+        return dict(zip(BIAS_NAMES, self._mu[3:self._head].tolist(), strict=False))
+
+    @property
+    def bias_cov(self) -> np.ndarray:
+        return self._cov[3:self._head, 3:self._head].copy()
+
+    @property
+    def landmark_ids(self) -> list[int]:
+        """Marker ids in state order (the order first seen)."""
+        return list(self._slots)
+
+    @property
+    def landmarks(self) -> dict[int, np.ndarray]:
+        """``{marker_id: (m_x, m_y)}`` for every mapped marker."""
+        return {mid: self._mu[self._index(mid): self._index(mid) + 2].copy() for mid in self._slots}
+
+    def index(self, marker_id: int) -> int:
+        """Row of ``m_x`` of ``marker_id`` in the state vector (``m_y`` is the next row)."""
+        marker_id = check_marker_id(marker_id)
+        if marker_id not in self._slots:
+            raise KeyError(f"marker {marker_id} is not in the map (known: {sorted(self._slots)})")
+        return self._index(marker_id)
+
+    def _index(self, marker_id: int) -> int:
+        return self._head + LANDMARK_DIM * self._slots[marker_id]
+
+    def landmark_cov(self, marker_id: int) -> np.ndarray:
+        i = self.index(marker_id)
+        return self._cov[i:i + 2, i:i + 2].copy()
+
+    def remove_landmark(self, marker_id: int) -> None:
+        """Delete a landmark from the state (its rows and columns of ``X`` and ``Σ``), O(n²).
+
+        Marginalising a Gaussian is just dropping its rows and columns; data association uses it to
+        discard provisional landmarks that were never confirmed (Probabilistic Robotics, 10.3.3).
+        """
+        i = self.index(marker_id)
+        n = self._n
+        keep = np.r_[0:i, i + 2:n]
+        self._mu[:n - 2] = self._mu[keep]
+        self._cov[:n - 2, :n - 2] = self._cov[np.ix_(keep, keep)]
+        self._mu[n - 2:n] = 0.0
+        self._cov[n - 2:n, :] = 0.0
+        self._cov[:, n - 2:n] = 0.0
+        removed = self._slots.pop(int(marker_id))
+        for mid, slot in self._slots.items():
+            if slot > removed:
+                self._slots[mid] = slot - 1
+        self._n = n - 2
+        self._removed(int(marker_id))
+
+    def _joseph_scratch(self, n) -> np.ndarray:
+        if self._scratch is None or self._scratch.shape[0] < n:
+            self._scratch = np.empty((self._cov.shape[0], self._cov.shape[0]))
+        return self._scratch[:n, :n]
+
+    def _grow(self) -> None:
+        """Room for one more landmark: Σ re-laid with longer rows, in a store of double the capacity once
+        the store is full (both amortised O(n) per landmark; no per-landmark vstack)."""
+        n, size, store = self._n, self._mu.size, self._store
+        if n + LANDMARK_DIM > size:
+            size = self._head + 2 * (size - self._head)
+            mu, store = np.zeros(size), np.zeros(numerics.row_length(size) ** 2)
+            mu[:n] = self._mu[:n]
+            self._mu = mu
+        self._cov = numerics.lay_out(store, self._cov, n, numerics.row_length(n + LANDMARK_DIM))
+        self._store, self._scratch = store, None
+
+    def _removed(self, marker_id: int) -> None:
+        """A landmark left the state (the filter's hook)."""
