@@ -4,19 +4,23 @@ Rows are whitespace-separated numbers, ``#`` lines are comments. A cell must be 
 notation (``1_0``, ``nan``, ``0x10`` are not), an integer column must hold an integer that fits 64 bits,
 and every value must lie in its column's plausible range (:data:`BOUNDS`, the bad-value policy of
 ``data/README.md``): a row outside it is corrupt, not a measurement, and the file is refused up front with
-one ``ValueError`` naming the file, the data row (counted from 1) and the line of the file.
+one ``ValueError`` naming the file, the data row (counted from 1) and the line of the file. A file whose
+rows are all plainly valid is read a whole column at a time (the same values: Python's ``float`` of the same
+cells); any other goes cell by cell (:func:`read_cells`), which names the first bad cell.
 """
 
 from __future__ import annotations
 
+import functools
 import gzip
 import math
+import re
 import zlib
 from pathlib import Path
 
 import numpy as np
 
-from ekfslam_edu.util.validate import parse_int, parse_real
+from ekfslam_edu.util.validate import INT_TEXT, REAL_TEXT, parse_int, parse_real
 
 #: The plausible range of every column (the bad-value policy, ``data/README.md``): a value outside it is
 #: not a measurement but a corrupt row, and the file is refused up front, naming the row.
@@ -38,6 +42,21 @@ def find_dat(folder: Path, stem: str) -> Path:
     raise ValueError(f"{folder / (stem + '.dat')}: file is missing (also looked for {stem}.dat.gz)")
 
 
+def read_text(path) -> str:
+    """The text of ``path`` (``.gz``: decompressed), ASCII; ``ValueError`` naming it if it cannot be read."""
+    path = Path(path)
+    try:
+        if path.name.endswith(".gz"):
+            with gzip.open(path, "rt", encoding="ascii") as f:
+                return f.read()
+        return path.read_text(encoding="ascii")
+    except FileNotFoundError:
+        raise ValueError(f"{path}: file is missing") from None
+    except (OSError, EOFError, zlib.error, UnicodeDecodeError) as e:     # BadGzipFile is an OSError
+        raise ValueError(f"{path}: cannot be read ({type(e).__name__}: {e}); truncated or not a "
+                         f"{'gzip' if path.name.endswith('.gz') else 'text'} file?") from None
+
+
 def read_dat(path, columns, integer=(), bounds=None) -> dict:
     """Read one MR.CLAM table with exactly ``columns`` per row; return ``{column: array}``.
 
@@ -46,19 +65,21 @@ def read_dat(path, columns, integer=(), bounds=None) -> dict:
     plausible range (``bounds``, default :data:`BOUNDS`: the bad-value policy of ``data/README.md``);
     otherwise ``ValueError`` naming the file, the data row (from 1) and the line of the file.
     """
-    path = Path(path)
+    return read_table(read_text(path), Path(path), columns, integer, bounds)
+
+
+def read_table(text: str, path, columns, integer=(), bounds=None) -> dict:
+    """:func:`read_dat` on the file's ``text``: a whole column at a time when every row is plainly valid
+    (:func:`_read_plain`), else cell by cell (:func:`read_cells`), which names the first bad cell."""
     bounds = BOUNDS if bounds is None else bounds
-    try:
-        if path.name.endswith(".gz"):
-            with gzip.open(path, "rt", encoding="ascii") as f:
-                text = f.read()
-        else:
-            text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise ValueError(f"{path}: file is missing") from None
-    except (OSError, EOFError, zlib.error, UnicodeDecodeError) as e:     # BadGzipFile is an OSError
-        raise ValueError(f"{path}: cannot be read ({type(e).__name__}: {e}); truncated or not a "
-                         f"{'gzip' if path.name.endswith('.gz') else 'text'} file?") from None
+    fast = _read_plain(text, tuple(columns), frozenset(integer), bounds)
+    return fast if fast is not None else read_cells(text, path, columns, integer, bounds)
+
+
+def read_cells(text: str, path, columns, integer=(), bounds=None) -> dict:
+    """:func:`read_dat`'s table from the file's ``text``, cell by cell: the reference, and the reading that
+    names the first bad cell (file, data row from 1, line of the file)."""
+    bounds = BOUNDS if bounds is None else bounds
     ncol = len(columns)
     rows, row_no = [], 0
     for line_no, line in enumerate(text.splitlines(), start=1):
@@ -81,6 +102,53 @@ def read_dat(path, columns, integer=(), bounds=None) -> dict:
     out = {c: np.array([r[1][j] for r in rows], dtype=np.int64 if c in integer else float)
            for j, c in enumerate(columns)}
     out["_line"] = np.array([r[0] for r in rows], dtype=np.int64)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _row_pattern(columns: tuple, integer: frozenset):
+    cells = [(INT_TEXT if c in integer else REAL_TEXT).pattern for c in columns]
+    return re.compile("[ \t]+".join(f"(?:{c})" for c in cells), re.ASCII)
+
+
+def _read_plain(text: str, columns: tuple, integer: frozenset, bounds: dict):
+    """:func:`read_dat`'s table read a whole column at a time, or ``None`` if any row is not plainly valid.
+
+    A row is plainly valid when it is the right number of cells in the strict notation (the same patterns
+    as :func:`~ekfslam_edu.util.validate.parse_real` / ``parse_int``) separated by spaces or tabs, every
+    value finite, short integers (at most 18 digits, so within int64) and every value inside its bounds.
+    The values are Python's ``float``/``int`` of the same cells, so the table is the one the cell by cell
+    reading makes; anything else goes that way, which names the first bad cell.
+    """
+    rows, lines = [], []
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if s and not s.startswith("#"):
+            rows.append(s)
+            lines.append(line_no)
+    pattern = _row_pattern(columns, integer)
+    if not rows or not all(map(pattern.fullmatch, rows)):
+        return None
+    cells = " ".join(rows).split()
+    ncol = len(columns)
+    if len(cells) != ncol * len(rows):
+        return None
+    out = {}
+    for j, c in enumerate(columns):
+        col = cells[j::ncol]
+        if c in integer:
+            if max(map(len, col)) > 18:
+                return None
+            a = np.array(list(map(int, col)), dtype=np.int64)
+        else:
+            a = np.array(list(map(float, col)), dtype=float)
+            if not np.all(np.isfinite(a)):
+                return None
+        lo, hi, _ = bounds.get(c, (None, None, ""))
+        if lo is not None and np.any(a < lo) or hi is not None and np.any(a > hi):
+            return None
+        out[c] = a
+    out["_line"] = np.array(lines, dtype=np.int64)
     return out
 
 

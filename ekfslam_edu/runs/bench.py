@@ -7,7 +7,8 @@ of one copy of Σ into a preallocated buffer — the memory traffic any update t
 pay at least. Times are the median of repeated steps on the same filter (the map size stays N); the
 step and the copy are timed in alternating rounds and the multiple is the median of the rounds' ratios,
 so a burst of load on a shared machine hits both. Ratios, not absolute times, carry over to another
-machine (with its cache sizes). ``--downdate`` times the update's Σ pass alone against its alternatives.
+machine (with its cache sizes). ``--downdate`` times the update's Σ pass alone against its alternatives;
+``--run`` where ``run`` on one MR.CLAM robot spends its time (:mod:`ekfslam_edu.runs.bench_run`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from ekfslam_edu.association.rules import NearestNeighbour
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.datasets.room import load_run
 from ekfslam_edu.filter.build import make_filter
-from ekfslam_edu.runs import events, mrclam_run, replay
+from ekfslam_edu.runs import bench_run, events, mrclam_run, replay
 from ekfslam_edu.runs.pipeline import room_filter
 
 PARAMS = dict(wheelbase=0.3, k=0.05, k_r=0.02, k_phi=0.05, sigma_r_min=0.01, sigma_phi_min=0.01)
@@ -212,7 +213,17 @@ def cli(argv=None) -> int:
                         help="instead: JCBB's cost per frame (and its worst frames) on the room run and MR.CLAM robot 1")
     parser.add_argument("--downdate", action="store_true",
                         help="instead: the update's Σ pass alone against P -= W @ W.T and two dger, × one Σ copy")
+    parser.add_argument("--run", action="store_true",
+                        help="instead: run on one MR.CLAM robot, as a whole and phase by phase, against the 2 s target")
+    parser.add_argument("--robot", type=positive_int, default=1, help="with --run: the MR.CLAM robot (default 1)")
+    parser.add_argument("--repeats", type=positive_int, default=1,
+                        help="with --run: time the whole command this many times, report the best")
     args = parser.parse_args(argv)
+    if args.run:
+        if args.robot not in mrclam.robots_in(mrclam.DEFAULT_DATASET):
+            raise ValueError(f"--robot: no robot {args.robot} in {mrclam.DEFAULT_DATASET}")
+        print(bench_run.format_phases(bench_run.run_phases(robot=args.robot, repeats=args.repeats), args.robot))
+        return 0
     if args.jcbb:
         print(format_jcbb_cost(jcbb_cost()))
         return 0

@@ -177,18 +177,11 @@ def plot_result(result, ax=None):
     return plotting.map_axes(ax, f"{result.name}: EKF-SLAM from {result.source}", legend="outside")
 
 
-def write_outputs(result, summary: dict, figure_path, json_path, export_dir=None, force: bool = False) -> int:
-    """What every ``run`` ends with: the figure, the ``--json`` summary (strict JSON), the ``--export`` folder
-    (:mod:`ekfslam_edu.runs.export`; ``force`` replaces one it wrote) and the printed lines.
-
-    Everything is made in memory first and written only now, after the run succeeded, each atomically;
-    if a later one cannot be written, the earlier ones are put back as they were, so a failed run leaves nothing.
-    """
+def figure_png(result) -> io.BytesIO:
+    """:func:`plot_result`'s figure as PNG bytes in memory (Agg; 8 × 7 in at 120 dpi): what ``run`` saves."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    text = json.dumps(summary, indent=2, allow_nan=False) + "\n"     # before any file: a NaN is a bug, not output
-    files = None if export_dir is None else export.result_files(result)
     fig, ax = plt.subplots(figsize=(8, 7))
     try:
         plot_result(result, ax=ax)
@@ -196,6 +189,19 @@ def write_outputs(result, summary: dict, figure_path, json_path, export_dir=None
         fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
     finally:
         plt.close(fig)
+    return png
+
+
+def write_outputs(result, summary: dict, figure_path, json_path, export_dir=None, force: bool = False) -> int:
+    """What every ``run`` ends with: the figure, the ``--json`` summary (strict JSON), the ``--export`` folder
+    (:mod:`ekfslam_edu.runs.export`; ``force`` replaces one it wrote) and the printed lines.
+
+    Everything is made in memory first and written only now, after the run succeeded, each atomically;
+    if a later one cannot be written, the earlier ones are put back as they were, so a failed run leaves nothing.
+    """
+    text = json.dumps(summary, indent=2, allow_nan=False) + "\n"     # before any file: a NaN is a bug, not output
+    files = None if export_dir is None else export.result_files(result)
+    png = figure_png(result)
     written = []                                      # (path, its bytes before or None), to put back
     try:
         for path, data in ((figure_path, png.getvalue()), (json_path, text.encode("utf-8"))):

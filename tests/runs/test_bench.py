@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ekfslam_edu.runs import bench
+from ekfslam_edu.runs import bench, bench_run
 
 
 def test_benchmarked_filters_hold_the_same_map_and_their_timed_steps_are_the_same_math():
@@ -29,3 +29,13 @@ def test_downdate_table_times_every_kernel_as_a_multiple_of_one_copy():
         assert all(r[k] > 0 for k in ("symmetric_downdate", "P -= W @ W.T", "2 × dger"))
     table = bench.format_downdate_table(rows)
     assert "symmetric_downdate" in table and "2 × dger" in table and len(table.splitlines()) == 5
+
+
+def test_run_benchmark_reads_the_same_tables_both_ways_and_states_its_verdict():
+    fast, slow = bench_run.parse_ratio(bench_run.mrclam.DEFAULT_DATASET, 2)     # asserts the tables agree
+    assert fast > 0 and slow > 0
+    phases = {k: 0.5 for k, _ in bench_run.PHASES} | {"dead_reckoning": 0.1, "parse_columns": fast,
+                                                     "parse_cells": slow}
+    text = bench_run.format_phases(phases | {"command_wall": 2.5, "command_cpu": 2.4}, 2)
+    assert "robot 2" in text and "NOT met" in text and len(text.splitlines()) == 4 + len(bench_run.PHASES)
+    assert "NOT met" not in bench_run.format_phases(phases | {"command_wall": 1.5, "command_cpu": 1.4}, 2)
