@@ -21,7 +21,7 @@ import importlib
 _P = "ekfslam_edu."
 _EX = _P + "exercises."
 REFERENCES: dict[str, tuple[str, ...]] = {
-    "anchor": (_P + "filter.invariant.anchor",),
+    "anchor": (_P + "filter.linearisation.anchor",),
     "consistent_k": (_P + "evaluation.consistency_fit.fit_scale", _P + "evaluation.consistency_fit.fit_odometry_k"),
     "ticks_to_displacements": (_EX + "ch00_introduction.reference_displacements", _P + "models.motion.wheel_displacements",
                                _P + "datasets.room.Run.wheel_displacements"),

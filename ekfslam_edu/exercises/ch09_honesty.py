@@ -4,7 +4,7 @@ Exercises:
 
 - ``anchor(X) -> t``: the column ``t`` of ``T(X) = I + t e_θᵀ`` that turns the right-invariant error into
   the course's additive one (``J p`` at the position, 0 at θ, ``J m_i`` at every landmark), compared
-  with :func:`ekfslam_edu.filter.invariant.anchor`;
+  with :func:`ekfslam_edu.filter.linearisation.anchor`;
 - ``consistent_k(pose_nees_at, k0) -> k``: the odometry noise ``k`` for which the fitting robot's pose
   NEES mean is 3, found by calling ``pose_nees_at(k)`` (robot 3). It is graded by **consistency on the
   robots it was not fitted on** (1, 2, 4, 5; :func:`ekfslam_edu.course.honesty.grade`): the median pose
@@ -18,7 +18,7 @@ import numpy as np
 
 from ekfslam_edu.course import honesty
 from ekfslam_edu.exercises import ExerciseFailed, call, compare, exercise, hint_ladder, passed
-from ekfslam_edu.filter import invariant
+from ekfslam_edu.filter import linearisation
 
 
 def anchor_case():
@@ -31,7 +31,7 @@ def check_anchor(func) -> None:
     """Check ``func(X) -> t`` on a seeded state with four landmarks."""
     X = anchor_case()
     got = call(func, X.copy(), name="anchor")
-    expected = invariant.anchor(X)
+    expected = linearisation.anchor(X)
     no_j = X.copy()
     no_j[2] = 0.0
     with_one = expected.copy()

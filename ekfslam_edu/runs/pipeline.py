@@ -16,7 +16,7 @@ import numpy as np
 
 from ekfslam_edu.filter.build import make_filter
 from ekfslam_edu.filter.slam import EKFSLAM
-from ekfslam_edu.filter.spec import SPEC_KEYS
+from ekfslam_edu.filter.spec import SPEC_KEYS, FilterSpec
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.models.motion import dead_reckoning
 from ekfslam_edu.runs.events import room_events
@@ -32,7 +32,8 @@ def room_filter(run, filter_kwargs: dict | None = None) -> EKFSLAM:
     (``joseph=…``) are the filter's options."""
     kw = dict(filter_kwargs or {})
     changes = {k: kw.pop(k) for k in list(kw) if k in SPEC_KEYS}
-    spec = run.spec.replaced(changes, "filter_kwargs") if changes else run.spec
+    spec = getattr(run, "spec", None) or FilterSpec.from_mapping(run.noise, "run.noise")   # a stand-in run: its noise
+    spec = spec.replaced(changes, "filter_kwargs") if changes else spec
     return make_filter(spec, pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **kw)
 
 

@@ -1,5 +1,8 @@
 """The main job on the bundled run's precomputed observations meets its targets."""
 
+import io
+import json
+
 import numpy as np
 import pytest
 
@@ -78,13 +81,6 @@ def test_gate_and_filter_kwargs_are_passed(run):
     assert s["rejected"] > 0                       # a 50 % gate rejects many correct updates
 
 
-def test_cli_from_observations_writes_the_figure(tmp_path, capsys):
-    assert commands.cli(["--observations", "--out", str(tmp_path), "--no-progress"]) == 0
-    out = capsys.readouterr().out
-    assert "markers mapped" in out and "landmark RMSE" in out
-    assert (tmp_path / "run_room.png").stat().st_size > 10_000
-
-
 def test_cli_reports_a_broken_run(tmp_path, capsys):
     assert commands.cli([str(tmp_path / "nowhere"), "--observations", "--no-progress"]) == 2
     assert "nowhere" in capsys.readouterr().err
@@ -151,26 +147,21 @@ def test_frames_path_detects_what_was_recorded_on_any_opencv(run):
     assert sum(len(o) for o in got) > 48
 
 
-def test_an_unusable_observation_mid_run_is_dropped_and_counted(tmp_path, capsys):
+def test_an_unusable_observation_mid_run_is_dropped_and_counted(result):
     """The data policy (data/README.md): a first sighting too close to found a landmark does not abort the
-    run; the loop drops it, counts it by reason in the summary and --json, and the run goes on."""
-    import json
-    import shutil
-    from ekfslam_edu.__main__ import main
-    room = tmp_path / "room"
-    shutil.copytree(DEFAULT_RUN, room)
-    lines = (room / "observations.csv").read_text().splitlines()
-    cells = lines[1].split(",")
-    cells[3] = "0.001"                                   # marker 17's first range: 1 mm
-    lines[1] = ",".join(cells)
-    (room / "observations.csv").write_text("\n".join(lines) + "\n")
-    js = tmp_path / "s.json"
-    assert main(["run", str(room), "--observations", "--json", str(js), "--out", str(tmp_path / "fig"),
-                 "--no-progress"]) == 0
-    s = json.loads(js.read_text())
+    run; the loop drops it and counts it by reason, and the summary (hence --json) and its lines say so.
+    Three events show the loop's part; the bundled run's result carries the count into the report."""
+    import dataclasses
+    from ekfslam_edu import EKFSLAM
+    from ekfslam_edu.runs.events import FRAME, POSE, PREDICT
+    from ekfslam_edu.runs.loop import drive
+    slam = EKFSLAM(wheelbase=0.3, k=0.05, k_r=0.01, k_phi=0.01, sigma_r_min=0.01, sigma_phi_min=0.01)
+    events = [(PREDICT, 0.01, 0.01), (FRAME, [(17, 0.001, 0.1), (5, 1.0, 0.2)], [17, 5], 0.1), (POSE, 0.1)]
+    trace = drive(slam, events)
+    assert trace.dropped == {"too close for a new landmark": 1} and slam.landmark_ids == [5]
+    s = report.summarize(dataclasses.replace(result, refused=trace.dropped))
     assert s["refused_observations"] == {"too close for a new landmark": 1}
-    assert s["markers_mapped"] == s["markers_total"]
-    assert "1 refused (too close for a new landmark)" in capsys.readouterr().out
+    assert "1 refused (too close for a new landmark)" in report.format_summary(s)
 
 
 def test_without_ids_the_summary_gives_the_sensor_limit_and_the_options_reach_the_rule(tmp_path):
@@ -207,38 +198,50 @@ def test_sensor_scores_name_pairings_right_and_wrong():
 
 def test_a_json_that_cannot_be_written_leaves_no_figure_behind(tmp_path, capsys, monkeypatch):
     """Both outputs or neither: when --json fails after the figure was written, the figure is taken back
-    (removed when it is new, the previous bytes restored otherwise) and the error is one line."""
-    from ekfslam_edu.__main__ import main
+    (removed when it is new, the previous bytes restored otherwise) and the error is one line. The run
+    itself is not what is tested: a stand-in figure and summary, through the same writer."""
+    from pathlib import Path
+
     from ekfslam_edu.util import atomic
+    from ekfslam_edu.util.cli import run_command
 
-    def full_disk(path, text):
-        raise OSError(28, "No space left on device", str(path))
+    figure, js = tmp_path / "fig" / "run_room.png", tmp_path / "s.json"
+    figure.parent.mkdir()
+    monkeypatch.setattr(report, "figure_png", lambda result: io.BytesIO(b"the new figure"))
+    monkeypatch.setattr(report, "format_summary", lambda summary: "summary")
+    real = atomic.write_bytes
 
-    args = ["run", "--observations", "--out", str(tmp_path / "fig"), "--json", str(tmp_path / "s.json"),
-            "--no-progress"]
-    monkeypatch.setattr(atomic, "write_text", full_disk)
-    assert main(args) == 2
+    def full_disk_for_the_json(path, data):
+        if Path(path) == js:
+            raise OSError(28, "No space left on device", str(path))
+        real(path, data)
+
+    write = lambda argv: report.write_outputs(None, {"markers_mapped": 1}, figure, js)   # noqa: E731
+    monkeypatch.setattr(atomic, "write_bytes", full_disk_for_the_json)
+    assert run_command(write, []) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "s.json" in err[0], err
-    assert not (tmp_path / "fig" / "run_room.png").exists() and not (tmp_path / "s.json").exists()
-    monkeypatch.undo()
-    assert main(args) == 0
-    before = (tmp_path / "fig" / "run_room.png").read_bytes()
-    (tmp_path / "fig" / "run_room.png").write_bytes(b"an older figure")
-    monkeypatch.setattr(atomic, "write_text", full_disk)
-    assert main(args) == 2
-    assert (tmp_path / "fig" / "run_room.png").read_bytes() == b"an older figure" != before
+    assert not figure.exists() and not js.exists()
+    figure.write_bytes(b"an older figure")
+    assert run_command(write, []) == 2
+    assert figure.read_bytes() == b"an older figure" and not js.exists()
+    monkeypatch.setattr(atomic, "write_bytes", real)
+    assert run_command(write, []) == 0
+    assert figure.read_bytes() == b"the new figure" and json.loads(js.read_text()) == {"markers_mapped": 1}
 
 
-def test_run_on_the_room_is_honest_with_its_default_filter(tmp_path):
-    """The run command's room filter (pipeline.ROOM_FILTER: invariant EKF with a range-offset state) meets
-    the consistency targets on the bundled run, and is no less accurate than the textbook EKF."""
+def test_run_on_the_room_is_honest_with_its_default_filter(tmp_path, capsys, result):
+    """The run command from observations prints its summary and writes the figure and the JSON; its room
+    filter (pipeline.ROOM_FILTER: invariant EKF with a range-offset state) meets the consistency targets on
+    the bundled run, and is no less accurate than the textbook EKF (``result``)."""
     import json
-    from ekfslam_edu.__main__ import main
     js = tmp_path / "s.json"
-    assert main(["run", "--observations", "--json", str(js), "--out", str(tmp_path), "--no-progress"]) == 0
+    assert commands.cli(["--observations", "--json", str(js), "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "markers mapped" in out and "landmark RMSE" in out
+    assert (tmp_path / "run_room.png").stat().st_size > 10_000
     s = json.loads(js.read_text())
-    textbook = report.summarize(pipeline.run_slam(load_run(), use_frames=False))
+    textbook = report.summarize(result)
     assert s["landmark_nees_mean"] <= 3.0 < textbook["landmark_nees_mean"]
     assert s["landmark_fraction_in_3sigma"] >= 0.95 > textbook["landmark_fraction_in_3sigma"]
     assert s["pose_nees_fraction_in_95"] >= 0.90
