@@ -174,22 +174,35 @@ def isam2(data: GraphData, relinearize_threshold: float = 1e-3, all_keyframes: b
     return finish("isam2", data, solver.getFactorsUnsafe(), values, t0, cost, all_keyframes)
 
 
-def fixed_lag(data: GraphData, lag: float) -> Smoothed:
+def fixed_lag(data: GraphData, lag: float, incremental: bool = False) -> Smoothed:
     """``gtsam.BatchFixedLagSmoother`` over the keyframes with a window of ``lag`` seconds of poses; each
     pose's estimate is the one it had when it left the window (the last ones: at the end). The map and its
     joint covariance are the smoother's at the end (it never marginalises a landmark); the wheel's Python
-    binding has no marginal covariance of a pose, so ``key_covs`` and ``pose_covs`` are NaN."""
+    binding has no marginal covariance of a pose, so ``key_covs`` and ``pose_covs`` are NaN.
+    ``incremental``: ``gtsam.IncrementalFixedLagSmoother`` instead (iSAM2 inside: each update costs what it
+    changes, not the whole window; the same estimate to the smoothers' tolerance)."""
     require_gtsam("fixed_lag")
     lag = finite_scalar(lag, "lag")
     if lag < 0:
         raise ValueError(f"lag must be >= 0 seconds, got {lag}")
     t0 = time.perf_counter()
-    smoother = gtsam.BatchFixedLagSmoother(lag)
+    if incremental:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(1e-3)
+        params.relinearizeSkip = 1
+        params.setFactorization("QR")
+        smoother = gtsam.IncrementalFixedLagSmoother(lag, params)
+    else:
+        smoother = gtsam.BatchFixedLagSmoother(lag)
     known, pose = set(), data.start
     K = data.n_keyframes
     key_poses, window = np.empty((K, 3)), []
     for i in range(K):
         t = float(data.key_t[i])
+        leaving = [j for j in window if data.key_t[j] < t - lag]       # marginalised by this update
+        for j in leaving:                                               # their estimate before it
+            key_poses[j] = as_array(smoother.calculateEstimatePose2(X(j)))
+        window = [j for j in window if j not in leaving] + [i]
         factors, values, stamps = keyframe_factors(data, i), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap()
         if i > 0:
             pose = compose(pose, data.odometry[i - 1][0])
@@ -201,13 +214,14 @@ def fixed_lag(data: GraphData, lag: float) -> Smoothed:
         for mid in known:                              # the map never leaves the window
             stamps.insert((L(mid), t))
         smoother.update(factors, values, stamps)
-        estimate = smoother.calculateEstimate()
-        window = [j for j in window + [i] if estimate.exists(X(j))]     # who left keeps their last estimate
-        for j in window:
-            key_poses[j] = as_array(estimate.atPose2(X(j)))
-        pose = key_poses[i]
-    ids = data.landmark_ids
+        pose = as_array(smoother.calculateEstimatePose2(X(i)))
     estimate = smoother.calculateEstimate()
+    for j in window:
+        key_poses[j] = as_array(estimate.atPose2(X(j)))
+    gone = [j for j in window if not estimate.exists(X(j))]
+    if gone:                                           # the window's bookkeeping disagrees with GTSAM's
+        raise RuntimeError(f"fixed_lag: poses {gone[:3]} left the window unrecorded")
+    ids = data.landmark_ids
     factors = gtsam.NonlinearFactorGraph()
     for n in range(smoother.getFactors().size()):      # removed factors leave empty slots
         f = smoother.getFactors().at(n)

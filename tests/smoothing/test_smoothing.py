@@ -76,9 +76,11 @@ def test_isam2_and_a_long_fixed_lag_agree_with_batch_and_lag_zero_is_a_filter():
     assert np.allclose(inc.map_cov, ref.map_cov, rtol=1e-4, atol=1e-10)
     long = solve.fixed_lag(data, lag=100.0)
     assert np.allclose(long.key_poses[-1], ref.key_poses[-1], atol=1e-6)
+    assert np.allclose(solve.fixed_lag(data, lag=100.0, incremental=True).key_poses, long.key_poses, atol=1e-5)
     zero = solve.fixed_lag(data, lag=0.0)                 # each pose kept as it was filtered: not the smoothed one
     assert not np.allclose(zero.key_poses[:-1], ref.key_poses[:-1], atol=1e-4)
     assert np.allclose(zero.key_poses[-1], ref.key_poses[-1], atol=1e-3)
+    assert np.allclose(solve.fixed_lag(data, lag=0.0, incremental=True).key_poses, zero.key_poses, atol=1e-5)
 
 
 @pytest.fixture(scope="module")
