@@ -180,7 +180,8 @@ def fixed_lag(data: GraphData, lag: float, incremental: bool = False) -> Smoothe
     joint covariance are the smoother's at the end (it never marginalises a landmark); the wheel's Python
     binding has no marginal covariance of a pose, so ``key_covs`` and ``pose_covs`` are NaN.
     ``incremental``: ``gtsam.IncrementalFixedLagSmoother`` instead (iSAM2 inside: each update costs what it
-    changes, not the whole window; the same estimate to the smoothers' tolerance)."""
+    changes, not the whole window; one Gauss-Newton step per update where the batch one iterates to
+    convergence, so at a short lag the two differ slightly)."""
     require_gtsam("fixed_lag")
     lag = finite_scalar(lag, "lag")
     if lag < 0:

@@ -80,7 +80,8 @@ def test_isam2_and_a_long_fixed_lag_agree_with_batch_and_lag_zero_is_a_filter():
     zero = solve.fixed_lag(data, lag=0.0)                 # each pose kept as it was filtered: not the smoothed one
     assert not np.allclose(zero.key_poses[:-1], ref.key_poses[:-1], atol=1e-4)
     assert np.allclose(zero.key_poses[-1], ref.key_poses[-1], atol=1e-3)
-    assert np.allclose(solve.fixed_lag(data, lag=0.0, incremental=True).key_poses, zero.key_poses, atol=1e-5)
+    # at lag 0 iSAM2 takes one Gauss-Newton step per update where the batch smoother iterates to convergence
+    assert np.allclose(solve.fixed_lag(data, lag=0.0, incremental=True).key_poses, zero.key_poses, atol=1e-3)
 
 
 @pytest.fixture(scope="module")
