@@ -137,8 +137,13 @@ def dead_reckoning(start_pose, ds_l, ds_r, wheelbase) -> np.ndarray:
     b = positive_scalar(wheelbase, "wheelbase")
     poses = np.empty((ds_l.size + 1, 3))
     poses[0] = finite_array(start_pose, "start_pose", (3,))
-    for i in range(ds_l.size):
-        poses[i + 1] = odometry_step_unchecked(poses[i], float(ds_l[i]), float(ds_r[i]), b)[0]
+    # eq. 1 step after step, as running sums: the heading unwrapped, each chord along its mid-step heading
+    ds, dtheta = 0.5 * (ds_r + ds_l), (ds_r - ds_l) / b
+    theta = poses[0, 2] + np.concatenate([[0.0], np.cumsum(dtheta)])
+    heading = theta[:-1] + 0.5 * dtheta
+    poses[1:, 0] = poses[0, 0] + np.cumsum(ds * np.cos(heading))
+    poses[1:, 1] = poses[0, 1] + np.cumsum(ds * np.sin(heading))
+    poses[1:, 2] = wrap_angle(theta[1:])
     return poses
 
 
