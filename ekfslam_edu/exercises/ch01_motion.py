@@ -35,7 +35,7 @@ def _pose_hints(pose, ds_l, ds_r, b, expected):
     ds, dth = 0.5 * (ds_r + ds_l), (ds_r - ds_l) / b
     return [
         (np.array([*expected[:2], th + dth]),
-         "the heading is right only modulo 2π — wrap it to (-π, π] with geometry.wrap_angle"),
+         "the heading is right only modulo 2π — wrap it to (-π, π] with wrap_angle"),
         (np.array([x + ds * np.cos(th), y + ds * np.sin(th), wrap_angle(th + dth)]),
          "you moved along θ; the chord of the arc points along θ + Δθ/2 (eq. 1)"),
         (np.array([x + ds * np.cos(th + dth), y + ds * np.sin(th + dth), wrap_angle(th + dth)]),
@@ -80,7 +80,7 @@ def _degree_hints(pose, ds_l, ds_r, b, expected):
          "the new heading is in degrees: the course works in radians throughout (θ' = θ + Δθ, wrapped to (−π, π])"),
         (np.array([*expected[:2], (np.degrees(th + dth) + 180.0) % 360.0 - 180.0]),
          "the heading was wrapped in degrees ((θ + 180) % 360 − 180) and returned in degrees: keep θ in radians "
-         "and wrap with geometry.wrap_angle"),
+         "and wrap with wrap_angle"),
         (np.array([x + ds * np.cos(a), y + ds * np.sin(a), wrap_angle(th + dth)]),
          "np.cos/np.sin were given np.radians(θ + Δθ/2): the heading is already in radians, convert nothing"),
     ]

@@ -144,7 +144,7 @@ HINTS = {
     "marker_range_bearing": [
         "PnP gives the marker's pose in the camera frame, T_cm; the range and bearing are measured in the "
          "robot frame, on the floor.",
-        "geometry.se3_from_rvec_tvec(rvec, tvec) builds T_cm; the marker in the robot frame is T_rm = T_rc "
+        "se3_from_rvec_tvec(rvec, tvec) builds T_cm; the marker in the robot frame is T_rm = T_rc "
          "T_cm (robot ← camera ← marker).",
         "Use only T_rm's translation (x, y) = (T_rm[0, 3], T_rm[1, 3]): the floor distance, not the slant "
          "range ‖tvec‖ through the air.",

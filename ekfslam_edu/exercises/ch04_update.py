@@ -191,7 +191,7 @@ HINTS = {
     ],
     "update": [
         "Lift H_ν to the whole state (eq. 14): H = H_ν F_i is 2×n, non-zero only in the robot's and this "
-         "landmark's columns (textbook.projection_F_i(n, index)).",
+         "landmark's columns (projection_F_i(n, index), imported in the notebook).",
         "S = H Σ Hᵀ + Q and K = Σ Hᵀ S⁻¹ (eq. 15).",
         "The innovation is ν = z − ẑ with its bearing wrapped; the new mean is μ + K ν, heading wrapped.",
         "The covariance shrinks by what the update learned: eq. 15 multiplies Σ by (I − K H). On which "

@@ -71,10 +71,10 @@ def check_pose_nees(func) -> None:
         modded[2] = np.mod(modded[2], 2 * np.pi)
         hints = [
             (float(raw @ np.linalg.solve(cov, raw)),
-             "the heading difference is not wrapped: θ̂ − θ must lie in (−π, π] (use geometry.wrap_angle)"),
+             "the heading difference is not wrapped: θ̂ − θ must lie in (−π, π] (use wrap_angle)"),
             (float(modded @ np.linalg.solve(cov, modded)),
              "np.mod(e, 2π) maps the heading error into [0, 2π): a small negative error becomes almost 2π; wrap it "
-             "to (−π, π] instead (geometry.wrap_angle)"),
+             "to (−π, π] instead (wrap_angle)"),
             (float(e @ cov @ e), "you multiplied by Σ instead of Σ⁻¹ (solve Σ w = e, then eᵀw)"),
             (float(e @ e), "the covariance is missing: NEES is eᵀ Σ⁻¹ e, not eᵀ e"),
             (float(np.sqrt(e @ np.linalg.solve(cov, e))), "that is the Mahalanobis distance; NEES is its square"),
@@ -132,7 +132,7 @@ def check_chi2_bounds(func) -> None:
 HINTS = {
     "pose_nees": [
         "The NEES is eᵀ Σ⁻¹ e with e = estimate − truth.",
-        "Wrap the heading error to (−π, π] (geometry.wrap_angle): headings π − 0.01 and −π + 0.01 are 0.02 "
+        "Wrap the heading error to (−π, π] (wrap_angle): headings π − 0.01 and −π + 0.01 are 0.02 "
          "apart.",
         "Do not form Σ⁻¹: solve the linear system Σ w = e (np.linalg.solve) and use w in the quadratic "
          "form.",
