@@ -8,6 +8,9 @@ wheelbase=…, k=…, …)`` stays for the chapters; it is the same filter as ``
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
+
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.filter.spec import BIAS_MODES, FILTER_KEYS, NOISE_KEYS, FilterSpec
@@ -17,8 +20,8 @@ __all__ = ["make_filter", "FilterSpec", "NOISE_KEYS", "FILTER_KEYS", "BIAS_MODES
 _UNSET = object()
 
 
-def make_filter(spec: FilterSpec, pose, wheelbase: float, pose_cov=None, gate_probability=_UNSET,
-                **options) -> EKFSLAM:
+def make_filter(spec: FilterSpec, pose: ArrayLike, wheelbase: float, pose_cov: ArrayLike | None = None,
+                gate_probability: Any = _UNSET, **options: Any) -> EKFSLAM:
     """The filter ``spec`` describes, started at ``pose`` (covariance ``pose_cov``, default zero).
 
     ``gate_probability`` overrides the spec's gate (``None``: none — an associator that gates itself

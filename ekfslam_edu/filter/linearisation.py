@@ -19,9 +19,10 @@ each step. The arrays are handed over explicitly; the strategy owns only its own
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.models import measurement
 from ekfslam_edu.models.geometry import se2_retract_points
@@ -56,12 +57,12 @@ class Standard:
     def removed(self, marker_id: int) -> None:
         """Landmark ``marker_id`` left the map."""
 
-    def before_correction(self, mu: np.ndarray, new_mu: np.ndarray, rows: np.ndarray):
+    def before_correction(self, mu: np.ndarray, new_mu: np.ndarray, rows: np.ndarray) -> Any:
         """Called with the state before and the linear ``μ + K ν`` after an update; what it returns goes to
         :meth:`after_correction` (``None``: nothing to do)."""
         return None
 
-    def after_correction(self, saved, mu: np.ndarray, P: np.ndarray, n: int, rows: np.ndarray) -> None:
+    def after_correction(self, saved: Any, mu: np.ndarray, P: np.ndarray, n: int, rows: np.ndarray) -> None:
         """Adjust the committed mean ``mu`` and covariance ``P[:n, :n]`` in place."""
 
 
@@ -119,11 +120,11 @@ class RightInvariant(Standard):
 
     name: ClassVar[str] = "invariant"
 
-    def before_correction(self, mu: np.ndarray, new_mu: np.ndarray, rows: np.ndarray):
+    def before_correction(self, mu: np.ndarray, new_mu: np.ndarray, rows: np.ndarray) -> tuple:
         qx, qy = mu[rows[0::2]], mu[rows[1::2]]                       # X̂⁻'s points
         return qx, qy, new_mu[rows[0::2]] - qx, new_mu[rows[1::2]] - qy, float(new_mu[2] - mu[2])
 
-    def after_correction(self, saved, mu: np.ndarray, P: np.ndarray, n: int, rows: np.ndarray) -> None:
+    def after_correction(self, saved: tuple, mu: np.ndarray, P: np.ndarray, n: int, rows: np.ndarray) -> None:
         qx, qy, dx, dy, a = saved
         new_x, new_y = se2_retract_points(qx, qy, dx, dy, a)
         mu[rows[0::2]], mu[rows[1::2]] = new_x, new_y
@@ -133,7 +134,7 @@ class RightInvariant(Standard):
         P[:n, :n] += np.outer(u, v) + np.outer(v, u)
 
 
-def anchor(X, skip: int = 0) -> np.ndarray:
+def anchor(X: ArrayLike, skip: int = 0) -> np.ndarray:
     """``t`` of ``T(X) = I + t e_θᵀ``: ``J p`` at the position rows, 0 at θ and at the ``skip`` bias rows
     after the pose (they do not rotate), ``J m_i`` at the landmarks."""
     X = np.asarray(X, dtype=float)
@@ -143,7 +144,7 @@ def anchor(X, skip: int = 0) -> np.ndarray:
     return t
 
 
-def retract(X, delta, skip: int = 0) -> np.ndarray:
+def retract(X: ArrayLike, delta: ArrayLike, skip: int = 0) -> np.ndarray:
     """``exp(ξ) χ̂`` for the additive correction ``delta`` of the state ``X`` (``ξ = T(X)⁻¹ δ``): the invariant
     mean update; ``θ ← θ + δ_θ`` (not wrapped here), the ``skip`` bias rows add."""
     X, delta = np.asarray(X, dtype=float), np.asarray(delta, dtype=float)

@@ -25,8 +25,10 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.filter import bias as biases
 from ekfslam_edu.filter import numerics
@@ -103,7 +105,7 @@ class EKFSLAM(StateStore):
     #: Largest |φ| (rad) accepted: beyond it the float spacing of φ exceeds 1e-10 rad and the angle is noise.
     MAX_ABS_BEARING = 1e6
 
-    def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase: float, k: float, k_r: float,
+    def __init__(self, pose: ArrayLike = (0.0, 0.0, 0.0), pose_cov: ArrayLike | None = None, *, wheelbase: float, k: float, k_r: float,
                  k_phi: float, sigma_r_min: float = 0.0, sigma_phi_min: float = 0.0,
                  gate_probability: float | None = None, joseph: bool = False, capacity: int = 16,
                  min_landmark_range: float = MIN_LANDMARK_RANGE):
@@ -114,7 +116,8 @@ class EKFSLAM(StateStore):
                     capacity, min_landmark_range)
 
     @classmethod
-    def from_models(cls, pose, pose_cov=None, *, wheelbase: float, odometry, sensor: RangeBearing,
+    def from_models(cls, pose: ArrayLike, pose_cov: ArrayLike | None = None, *, wheelbase: float, odometry: Any,
+                    sensor: RangeBearing,
                     linearisation: type[Standard] = Standard, bias: BiasBlock | None = None,
                     gate_probability: float | None = None, joseph: bool = False, capacity: int = 16,
                     min_landmark_range: float = MIN_LANDMARK_RANGE) -> EKFSLAM:
@@ -175,7 +178,7 @@ class EKFSLAM(StateStore):
         return z_b, np.hstack((D @ H_nu, H_b)), [0, 1, 2, i, i + 1, 3, 4, 5, 6]
 
     # ------------------------------------------------------------ for data association (no state change)
-    def predicted_observation(self, marker_id: int, Q=None):
+    def predicted_observation(self, marker_id: int, Q: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(ẑ, S)`` of a mapped marker: the expected ``(r, φ)`` and its innovation covariance.
 
         ``S = H Σ Hᵀ + Q`` (eq. 14-15) with ``Q`` from the noise model at ``ẑ`` unless given. Data
@@ -240,7 +243,7 @@ class EKFSLAM(StateStore):
                                                    f"{self.min_landmark_range!r} m: too close to initialise a landmark")
         return None
 
-    def update(self, marker_id: int, r: float, phi: float, Q=None) -> UpdateResult:
+    def update(self, marker_id: int, r: float, phi: float, Q: ArrayLike | None = None) -> UpdateResult:
         """Use one observation ``(r, φ)`` of marker ``marker_id``.
 
         A known id gives an EKF update (eq. 14-15); a new id is added to the map (eq. 17-20).

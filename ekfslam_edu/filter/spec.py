@@ -12,7 +12,9 @@ spec). Keys outside :data:`SPEC_KEYS` (a calibration, …) are not the filter's 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from ekfslam_edu.filter import linearisation as lin
 from ekfslam_edu.filter.bias import BiasBlock
@@ -26,7 +28,7 @@ SPEC_KEYS = NOISE_KEYS + ("gate_probability",) + FILTER_KEYS
 BIAS_MODES = (None, "estimate", "consider")
 
 
-def gate_or_none(v, where: str, key: str = "gate_probability") -> float | None:
+def gate_or_none(v: Any, where: str, key: str = "gate_probability") -> float | None:
     """``None`` or a probability in (0, 1), or ``ValueError`` naming ``where`` and ``key``."""
     if v is None:
         return None
@@ -57,7 +59,7 @@ class FilterSpec:
         object.__setattr__(self, "gate_probability", gate_or_none(self.gate_probability, "FilterSpec"))
 
     @classmethod
-    def from_mapping(cls, d, where: str = "noise") -> FilterSpec:
+    def from_mapping(cls, d: Mapping, where: str = "noise") -> FilterSpec:
         """The spec of a configuration mapping; ``ValueError`` naming ``where`` and the key on any bad value."""
         if not hasattr(d, "get"):
             raise ValueError(f"{where}: must be an object with keys {list(NOISE_KEYS)}, got {type(d).__name__}")
@@ -89,7 +91,7 @@ class FilterSpec:
                        bias_prior_mean=list(self.bias.prior_mean))
         return out
 
-    def replaced(self, changes, where: str = "filter options") -> FilterSpec:
+    def replaced(self, changes: Mapping, where: str = "filter options") -> FilterSpec:
         """This spec with the :data:`SPEC_KEYS` in ``changes`` (a mapping) changed, parsed again."""
         unknown = [k for k in changes if k not in SPEC_KEYS]
         if unknown:

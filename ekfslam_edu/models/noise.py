@@ -16,9 +16,11 @@ once by the caller); the others check theirs.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.util.validate import finite_scalar
@@ -27,7 +29,7 @@ ODOMETRY_KEYS = ("k",)
 SENSOR_KEYS = ("k_r", "k_phi", "sigma_r_min", "sigma_phi_min")
 
 
-def nonnegative(d, key: str, where: str) -> float:
+def nonnegative(d: Mapping, key: str, where: str) -> float:
     """``d[key]`` as a finite float ≥ 0, or ``ValueError`` naming ``where`` and ``key``."""
     if key not in d:
         raise ValueError(f"{where}: missing key {key!r}")
@@ -50,7 +52,7 @@ class WheelSlip:
         object.__setattr__(self, "k", nonnegative({"k": self.k}, "k", "WheelSlip"))
 
     @classmethod
-    def from_mapping(cls, d, where: str = "noise") -> WheelSlip:
+    def from_mapping(cls, d: Mapping, where: str = "noise") -> WheelSlip:
         return cls(nonnegative(d, "k", where))
 
     def to_mapping(self) -> dict:
@@ -65,7 +67,8 @@ class WheelSlip:
         sl, sr = self.k * ds_l, self.k * ds_r
         return np.array([[sl * sl, 0.0], [0.0, sr * sr]])
 
-    def sample(self, rng: np.random.Generator, ds_l, ds_r, dt=None, size: tuple = ()) -> np.ndarray:
+    def sample(self, rng: np.random.Generator, ds_l: ArrayLike, ds_r: ArrayLike, dt: ArrayLike | None = None,
+               size: tuple = ()) -> np.ndarray:
         """Draws of the wheel-displacement error ``[e_l, e_r] ~ N(0, Σ_u)``, shape ``size + broadcast(ds) + (2,)``.
 
         ``rng.standard_normal(shape) · k |Δs|``: one draw per wheel and sample, in that order.
@@ -93,13 +96,13 @@ class RangeBearing:
             object.__setattr__(self, key, nonnegative(d, key, "RangeBearing"))
 
     @classmethod
-    def from_mapping(cls, d, where: str = "noise") -> RangeBearing:
+    def from_mapping(cls, d: Mapping, where: str = "noise") -> RangeBearing:
         return cls(*(nonnegative(d, key, where) for key in SENSOR_KEYS))
 
     def to_mapping(self) -> dict:
         return {key: getattr(self, key) for key in SENSOR_KEYS}
 
-    def std(self, r, phi):
+    def std(self, r: ArrayLike, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(σ_r, σ_φ)`` of eq. 10 with floors, on scalars or arrays (φ wrapped to (-π, π] first)."""
         return (np.maximum(self.k_r * np.asarray(r, dtype=float), self.sigma_r_min),
                 np.maximum(self.k_phi * np.abs(wrap_angle(phi)), self.sigma_phi_min))
@@ -117,7 +120,7 @@ class RangeBearing:
         sigma_phi = max(self.k_phi * abs(phi), self.sigma_phi_min)
         return np.array([[sigma_r * sigma_r, 0.0], [0.0, sigma_phi * sigma_phi]])
 
-    def sample(self, rng: np.random.Generator, r, phi) -> np.ndarray:
+    def sample(self, rng: np.random.Generator, r: ArrayLike, phi: ArrayLike) -> np.ndarray:
         """Draws of the errors ``[e_r, e_φ] ~ N(0, Q)`` at the true ``(r, φ)``, shape ``broadcast(r, φ) + (2,)``:
         ``rng.standard_normal(shape + (2,))`` times :meth:`std` (range, bearing interleaved per observation)."""
         s_r, s_phi = self.std(r, phi)
