@@ -104,7 +104,7 @@ def format_phases(out: dict, robot: int) -> str:
              f"(target ≤ {TARGET_S:.0f} s wall on a quiet 2-core machine: {verdict})",
              f"its phases, measured one by one in CPU seconds ({parts:.2f} s in all):"]
     lines += [f"   {what:<60} {out[k]:6.2f} s  {100 * out[k] / parts:4.0f} %" for k, what in PHASES]
-    lines.append(f"   {'of the run, dead reckoning alone':<60} {out['dead_reckoning']:6.2f} s")
+    lines.append(f"   {'of the run, dead reckoning alone':<60} {1e3 * out['dead_reckoning']:6.0f} ms")
     lines.append(f"reading the files column by column: {out['parse_columns']:.3f} s, "
                  f"{out['parse_cells'] / out['parse_columns']:.1f}× faster than cell by cell "
                  f"({out['parse_cells']:.3f} s), the same tables")
