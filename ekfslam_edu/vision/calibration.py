@@ -32,6 +32,7 @@ import numpy as np
 from ekfslam_edu.util import atomic
 from ekfslam_edu.util.cli import Parser, int_range, run_command
 from ekfslam_edu.util.validate import finite_scalar, parse_int, parse_real
+from ekfslam_edu.vision.aruco import to_gray_uint8
 from ekfslam_edu.vision.camera import Camera
 from ekfslam_edu.vision.image_files import quiet_opencv, read_image, same_file
 from ekfslam_edu.vision.edge_refinement import refine_corners_edges
@@ -132,15 +133,12 @@ def read_gray(path) -> np.ndarray:
     return read_image(path, cv2.IMREAD_GRAYSCALE)
 
 
-def as_gray(image, name):
+def as_gray(image, name: str) -> np.ndarray:
+    """An image file's path (read as grey) or an array, as the 8-bit grey image the detectors need: the one
+    conversion of :func:`ekfslam_edu.vision.aruco.to_gray_uint8` (float in [0, 1] times 255, uint16 / 257, BGR(A))."""
     if isinstance(image, (str, os.PathLike)):
         return read_gray(image)
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.ndim != 2 or img.size == 0:
-        raise ValueError(f"{name}: must be a grayscale or BGR image, got shape {img.shape}")
-    return np.clip(img, 0, 255).astype(np.uint8) if img.dtype != np.uint8 else img
+    return to_gray_uint8(image, name)
 
 
 def detect_charuco(image, board_spec: BoardSpec, detector=None):

@@ -174,3 +174,13 @@ def test_chapter12_checks_accept_the_answers_and_explain_wrong_ones():
     with pytest.raises(ExerciseFailed, match="normals point inwards"):
         ch12_calibration.check_offset_edges(lambda c, d: offset_edges(c, -d))
     assert len(ch12_calibration.HINTS["offset_edges"]) >= 3
+
+
+@pytest.mark.parametrize("image", [np.full((6, 5), 0.8), np.full((6, 5, 3), 0.8, np.float32),
+                                   np.full((6, 5), 204, np.uint8), np.full((6, 5, 4), 52428, np.uint16)])
+def test_every_image_type_has_one_grey_conversion(image):
+    """calibration.as_gray is aruco.to_gray_uint8: a float image in [0, 1] at 0.8 is grey 204, not 0."""
+    from ekfslam_edu.vision.aruco import to_gray_uint8
+    grey = calibration.as_gray(image, "image")
+    assert grey.dtype == np.uint8 and grey.shape == (6, 5) and np.all(grey == 204)
+    np.testing.assert_array_equal(grey, to_gray_uint8(image))
