@@ -271,7 +271,7 @@ def simulate_mapping(filter_cls=EKFSLAM, seed: int = 0, steps: int = 300, *, lan
     ds_cmd = 0.05
     dth = 2 * np.pi / 200
     cmd_r, cmd_l = ds_cmd + dth * wheelbase / 2, ds_cmd - dth * wheelbase / 2
-    truth, est, pnees = [true.copy()], [slam.pose], [0.0]
+    truth, est, pose_covs = [true.copy()], [slam.pose], []
     for step in range(steps):
         ds_r = cmd_r * (1 + k * rng.standard_normal())
         ds_l = cmd_l * (1 + k * rng.standard_normal())
@@ -279,15 +279,15 @@ def simulate_mapping(filter_cls=EKFSLAM, seed: int = 0, steps: int = 300, *, lan
         slam.predict(cmd_l, cmd_r)
         if step % observe_every == 0:
             for mid, m in landmarks.items():
-                z, _ = measurement.observe(true, m)
+                z, _ = measurement.observe_unchecked(true, m)       # the truth: no argument checks (fast)
                 if 0.2 < z[0] < max_range and abs(z[1]) < fov:
                     r = z[0] + sigma_r * rng.standard_normal()
                     phi = wrap_angle(z[1] + sigma_phi * rng.standard_normal())
                     slam.update(mid, r, phi)
         truth.append(true.copy())
         est.append(slam.pose)
-        e = metrics.pose_error(slam.pose, true)
-        pnees.append(metrics.nees(e, slam.pose_cov + 1e-15 * np.eye(3)))
+        pose_covs.append(slam.pose_cov + 1e-15 * np.eye(3))
+    pnees = [0.0, *metrics.nees(metrics.pose_error(np.array(est[1:]), np.array(truth[1:])), np.array(pose_covs))]
     lm_err, lm_nees = {}, {}
     for mid, m_hat in slam.landmarks.items():
         e = m_hat - landmarks[mid]

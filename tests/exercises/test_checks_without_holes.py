@@ -2,9 +2,10 @@
 with a message that names the mistake. Every wrong answer here is built from the package's own functions."""
 
 import numpy as np
+import sympy as sp
 
 from checking import fails
-from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization
+from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization, ch05_symbolic
 from ekfslam_edu.filter import textbook
 from ekfslam_edu.models import measurement, motion
 
@@ -90,3 +91,21 @@ def test_initialisation_jacobian_slips_are_named():
     fails(check, _inverse_with(lambda Gp, Gz: (np.column_stack([np.eye(2), np.zeros(2)]), Gz)),
           "θ column of G_p is zero")
     fails(check, _inverse_with(lambda Gp, Gz: (Gp, Gz * np.array([1.0, -1.0]))), "φ column has the wrong signs")
+
+
+# ------------------------------------------------------------------ the SymPy exercise refuses what SymPy did not derive
+def test_the_symbolic_exercise_refuses_numbers_typed_in_and_foreign_symbols():
+    def typed_in(x, y, theta, r, phi):
+        _, G_p, G_z = measurement.inverse_observe(np.array([0.0, 0.0, 0.0]), 1.0, 0.0)
+        return sp.Matrix(G_p), sp.Matrix(G_z)
+
+    def own_symbols(x, y, theta, r, phi):
+        t = sp.Symbol("t")
+        return sp.Matrix([[1, 0, t], [0, 1, t]]), sp.Matrix([[t, t], [t, t]])
+
+    def numpy_arrays(x, y, theta, r, phi):
+        return measurement.inverse_observe(np.array([0.0, 0.0, 0.0]), 1.0, 0.0)[1:]
+
+    fails(ch05_symbolic.check_symbolic_jacobians, typed_in, "hold plain numbers")
+    fails(ch05_symbolic.check_symbolic_jacobians, own_symbols, "symbols other than the five", "t")
+    fails(ch05_symbolic.check_symbolic_jacobians, numpy_arrays, "must be a SymPy Matrix")
