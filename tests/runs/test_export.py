@@ -12,6 +12,7 @@ import pytest
 from command_checking import command_fails, tree
 
 from ekfslam_edu.__main__ import main
+from ekfslam_edu.association import rules
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.datasets.room import load_run
 from ekfslam_edu.evaluation import component_consistency
@@ -136,3 +137,11 @@ def test_a_failed_export_puts_the_figure_and_json_back(room, tmp_path, monkeypat
     with pytest.raises(OSError):
         report.write_outputs(room, report.summarize(room), fig, js, tmp_path / "exp")
     assert not fig.exists() and js.read_text() == "old" and not (tmp_path / "exp").exists()
+
+
+def test_id_free_association_judges_each_true_marker_s_representative():
+    result = pipeline.run_slam(load_run(), use_frames=False, filter_kwargs=dict(pipeline.ROOM_FILTER),
+                               association=rules.make_association("jcbb"))
+    s = report.summarize(result)
+    assert s["components_undefined"] == {} and s["map_shape_dof"] == 2 * s["markers_mapped"] - 3
+    assert 0.0 <= s["landmark_pairs_fraction_in_3sigma"] <= 1.0 and s["map_shape_nees_per_dof"] > 0
