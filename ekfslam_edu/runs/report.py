@@ -5,8 +5,11 @@ One report for every source (:class:`~ekfslam_edu.runs.result.RunResult`): the k
 ``result.extra`` (MR.CLAM: ``dataset``, ``robot``, ``noise``, ``dropped``, ``odometry_gaps``, …; listed in
 :mod:`ekfslam_edu.runs.mrclam_run`). The "as estimated" numbers compare the map and trajectory with the
 truth directly (the filter starts at the true start pose); ``*_aligned_m`` ones first align the map onto
-the truth (rigid 2-D, least squares); ``refused_observations`` counts, by reason, the observations the
-filter could not use and the loop dropped. JSON is strict: a number that cannot be computed is ``null``.
+the truth (rigid 2-D, least squares); the honesty-by-component keys (heading, position, the map's shape
+with the gauge projected out, landmark pairs: :mod:`ekfslam_edu.evaluation.component_consistency`) judge
+each part on its own; ``refused_observations`` counts, by reason, the observations the filter could not use
+and the loop dropped. JSON is strict: a number that cannot be computed is ``null``. ``--export`` writes
+the estimate itself (:mod:`ekfslam_edu.runs.export`).
 """
 
 from __future__ import annotations
