@@ -70,7 +70,7 @@ def _pins(path: Path) -> dict[str, str]:
 LEARNERS = _pins(BINDER / "requirements.txt")
 TESTS = _pins(REPO / "requirements-test.txt")
 # pytest is no longer test-only: gtsam 4.3 (the smoothing chapter) requires it, so the learners' lock pins it
-TEST_ONLY = {"nbval", "ruff", "playwright", "jupyter-repo2docker", "nbgitpuller", "coverage", "docker"}
+TEST_ONLY = {"nbval", "ruff", "playwright", "jupyter-repo2docker", "coverage", "docker"}
 
 
 def _project():
