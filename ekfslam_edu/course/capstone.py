@@ -184,9 +184,10 @@ def package_filter(stream: Stream) -> EKFSLAM:
 
 
 def seeded_events(seed: int = 1313) -> Stream:
-    """The check's stream: 240 steps on a circle among six markers, seen in every direction up to 2.2 m.
+    """The check's stream: 240 steps on a circle among fourteen markers, seen in every direction up to 2.2 m.
 
-    The heading crosses ±π, markers are first seen while others are mapped, one step does not move, and
+    At least twelve are mapped (a bookkeeping slip from the 7th landmark on shows), the heading crosses ±π,
+    markers are first seen while others are mapped, one step does not move, and
     whatever the seed, a marker straight behind the robot is re-observed with the bearing innovation across
     ±π: its bearing is measured just on the other side of ±π from what the package's filter predicts.
     """
@@ -194,6 +195,10 @@ def seeded_events(seed: int = 1313) -> Stream:
     b, start = SEEDED_WHEELBASE, np.array([0.0, -1.0, 2.9])
     markers = {4: np.array([1.2, 0.4]), 9: np.array([-0.9, 1.1]), 15: np.array([0.2, 1.6]),
                22: np.array([-1.8, -0.5]), 30: np.array([1.9, -1.3])}
+    ring = {47: (1.9, 190), 52: (2.0, 235), 58: (1.8, 280), 63: (2.0, 320), 70: (1.9, 355), 77: (0.6, 60),
+            85: (1.7, 140), 93: (1.8, 100)}                    # around the circle's centre: more than twelve mapped
+    for mid, (radius, deg) in ring.items():
+        markers[mid] = np.array([-0.2, -2.0]) + radius * np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
     ds_l = np.full(240, 0.025) + rng.normal(0, 0.002, 240)
     ds_r = np.full(240, 0.034) + rng.normal(0, 0.002, 240)
     ds_l[57] = ds_r[57] = 0.0                                   # a step that does not move: Σ_u = 0

@@ -247,9 +247,44 @@ def test_a_transposed_H_nu_from_the_observation_piece_is_named_before_the_run(ca
         def update(self, marker_id, r, phi):
             my_observe_transposed(self.mu[:3], self.mu[3:5])
             return super().update(marker_id, r, phi)
-    assert not ch13_capstone.check_capstone(UsesIt)
-    out = capsys.readouterr().out
-    assert "not solved yet — UsesIt calls my_observe_transposed (ch04_update.check_observe)" in out, out
+    capsys.readouterr()
+    fails(ch13_capstone.check_capstone, UsesIt, "UsesIt calls my_observe_transposed (ch04_update.check_observe): it "
+          "fails that check", "H_ν is transposed", "fix that piece first")
+
+
+def test_a_piece_never_checked_but_right_is_checked_again_and_accepted(capsys):
+    def my_observe_pasted(pose, landmark):              # pasted into the capstone, its check never run there
+        return my_observe(pose, landmark)
+
+    class Pasted(MyEKFSLAM):
+        def update(self, marker_id, r, phi):
+            if self.ids:
+                my_observe_pasted(self.mu[:3], self.mu[3:5])
+            return super().update(marker_id, r, phi)
+    assert ch13_capstone.check_capstone(Pasted)
+    assert "✓ Pasted matches" in capsys.readouterr().out
+
+
+def test_the_seeded_drive_maps_at_least_twelve_markers_and_catches_a_slip_from_the_seventh_on():
+    stream = capstone.seeded_events()
+    slam = capstone.package_filter(stream)
+    for ev in stream.events:
+        if ev[0] == "predict":
+            slam.predict(*ev[1:])
+        elif ev[0] == "frame":
+            for obs in ev[1]:
+                slam.update(*obs)
+    assert len(slam.landmark_ids) >= 12
+
+    class SixSlots(MyEKFSLAM):                          # the rows of landmark j ≥ 6 computed modulo six: the old
+        def update(self, marker_id, r, phi):            # five-marker drive never reached them
+            if marker_id in self.ids and self.ids.index(marker_id) >= 6:
+                z = np.array([r, wrap_angle(phi)])
+                index = 3 + 2 * (self.ids.index(marker_id) % 6)
+                self.mu, self.P = my_update(self.mu, self.P, index, z, my_measurement_noise(r, z[1], *self.noise))
+                return None
+            return super().update(marker_id, r, phi)
+    fails(ch13_capstone.check_capstone, SixSlots, "already mapped")
 
 
 def _checked(check, func) -> bool:
