@@ -77,7 +77,7 @@ def batch_with_odometry(data: GraphData, error_fn, initial_poses=None, max_itera
             graph.add(odometry_custom_factor(error_fn, i, rel, R @ cov @ R.T))
         initial.insert(X(i), pose2(pose))
         for mid, r, phi in data.observations[i]:
-            graph.add(gtsam.BearingRangeFactor2D(X(i), L(mid), gtsam.Rot2(phi), r, observation_noise(r, phi, data.noise)))
+            graph.add(gtsam.BearingRangeFactor2D(X(i), L(mid), gtsam.Rot2(phi), r, observation_noise(r, phi, data.sensor)))
         for mid, m in new_landmarks(data, i, pose, known).items():
             initial.insert(L(mid), gtsam.Point2(float(m[0]), float(m[1])))
             known.add(mid)

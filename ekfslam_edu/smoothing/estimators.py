@@ -2,7 +2,7 @@
 
 :func:`smooth` takes the filter's :class:`~ekfslam_edu.runs.result.RunResult` and the run's events and
 solves the same data in batch or with iSAM2 (:mod:`ekfslam_edu.smoothing.solve`): the same start (the true
-start pose, zero covariance), the same odometry and noise (``result.noise``) and only the observations the
+start pose, zero covariance), the same odometry and the filter's own noise models and only the observations the
 filter used (its gate's and refusals' decisions hold for the graph too, so both see the same data).
 Batch starts at the filter's poses (from dead reckoning alone Levenberg–Marquardt stalls in a local minimum
 on the room run); iSAM2 starts every new pose from its own last estimate. :func:`as_run_result` returns the
@@ -34,7 +34,7 @@ def accepted_observations(result) -> dict:
 
 def run_graph_data(result, events) -> GraphData:
     """The keyframes of the filter's run ``result`` (its ``events`` replayed: ``runs.events``)."""
-    return graph_data(events, result.truth[0], result.slam.wheelbase, result.noise,
+    return graph_data(events, result.truth[0], result.slam.wheelbase, result.slam,     # the filter's typed models
                       observations=accepted_observations(result))
 
 

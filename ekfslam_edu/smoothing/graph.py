@@ -3,15 +3,15 @@
 :func:`graph_data` reads a run's events (:mod:`ekfslam_edu.runs.events`) into keyframes: one ``Pose2``
 variable ``X(i)`` per time with observations, the odometry between two keyframes compounded by eq. 1-4
 from the identity, with the covariance the filter adds over the same steps (``Σ ← G_ξ Σ G_ξᵀ + G_u′ Σ_u
-G_u′ᵀ``, eq. 2). :func:`build_graph` turns them into GTSAM factors, following GTSAM's conventions
+G_u′ᵀ``, eq. 2, ``Σ_u`` from the filter's own typed odometry model, :mod:`ekfslam_edu.models.noise`). :func:`build_graph` turns them into GTSAM factors, following GTSAM's conventions
 (``gtsam.symbol_shorthand.X`` / ``L``, ``gtsam.noiseModel``):
 
 - ``PriorFactorPose2`` on ``X(0)``: the filter's start pose and covariance (the gauge; a zero covariance, the
   filter's default, becomes a prior of σ = :data:`FLOOR`: the start *is* the map frame);
 - ``BetweenFactorPose2``: the compounded odometry, its covariance moved from the filter's world-frame
   ``(x, y, θ)`` error to GTSAM's body-frame tangent (``Σ_ε = B Σ_δ Bᵀ``, ``B = diag(R(Δθ)ᵀ, 1)``);
-- ``BearingRangeFactor2D``: each observation with the filter's ``Q`` (eq. 10 with floors, at the measured
-  ``(r, φ)``; GTSAM orders the error bearing first).
+- ``BearingRangeFactor2D``: each observation with the filter's ``Q`` (its range-bearing model: eq. 10 with
+  floors, at the measured ``(r, φ)``; GTSAM orders the error bearing first).
 
 One step's ``G_u′ Σ_u G_u′ᵀ`` has rank 2 (two wheels, three pose coordinates), so every covariance gets
 :data:`FLOOR`² on its diagonal before GTSAM inverts it. Landmarks start at the inverse observation (eq. 17).
@@ -20,11 +20,12 @@ One step's ``G_u′ Σ_u G_u′ᵀ`` has rank 2 (two wheels, three pose coordina
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ekfslam_edu.filter.build import NOISE_KEYS
+from ekfslam_edu.filter.spec import FilterSpec
 from ekfslam_edu.models import measurement, motion
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.util.validate import covariance, finite_array, positive_scalar
@@ -54,7 +55,8 @@ class GraphData:
     start: np.ndarray                      # (3,) the filter's start pose
     start_cov: np.ndarray                  # (3, 3) its covariance (world frame)
     wheelbase: float
-    noise: dict                            # the filter's noise keys (NOISE_KEYS)
+    odometry_model: object                 # the filter's odometry noise model (``cov_unchecked(ds_l, ds_r, dt)``)
+    sensor: object                         # its range-bearing model (``cov(r, φ)``: eq. 10 with floors)
     key_t: list = field(default_factory=list)          # time of each keyframe (X(0) is the start)
     odometry: list = field(default_factory=list)       # [(rel (3,), cov (3, 3))]: keyframe i-1 → i, i ≥ 1
     observations: list = field(default_factory=list)   # [[(id, r, φ), …]] per keyframe
@@ -77,9 +79,11 @@ class GraphData:
         return list(seen)
 
 
-def graph_data(events, start, wheelbase, noise: dict, start_cov=None, observations=None) -> GraphData:
+def graph_data(events, start, wheelbase, noise, start_cov=None, observations=None) -> GraphData:
     """Keyframes of a run's ``events`` (``PREDICT`` / ``FRAME`` / ``POSE``, :mod:`ekfslam_edu.runs.events`).
 
+    ``noise``: what holds the filter's typed models ``.odometry`` and ``.sensor`` (a ``FilterSpec``, the
+    filter itself) or a noise mapping (parsed by ``FilterSpec.from_mapping``).
     ``start``, ``start_cov``: the filter's start (default covariance zero). ``observations``: ``{t: [(id, r,
     φ), …]}`` replacing each frame's own (e.g. only those the filter accepted: its gate and refusals then
     hold for the graph too); a frame without observations makes no keyframe.
@@ -87,19 +91,21 @@ def graph_data(events, start, wheelbase, noise: dict, start_cov=None, observatio
     start = finite_array(start, "start", (3,))
     start_cov = np.zeros((3, 3)) if start_cov is None else covariance(start_cov, "start_cov", 3)
     b = positive_scalar(wheelbase, "wheelbase")
-    missing = [k for k in NOISE_KEYS if k not in noise]
-    if missing:
-        raise ValueError(f"noise: missing keys {missing}")
-    k = float(noise["k"])
-    data = GraphData(start=start, start_cov=start_cov, wheelbase=b, noise={n: float(noise[n]) for n in NOISE_KEYS},
+    if not (hasattr(noise, "odometry") and hasattr(noise, "sensor")):
+        if not isinstance(noise, Mapping):
+            raise TypeError(f"noise: a FilterSpec, a filter or a mapping, got {type(noise).__name__}")
+        noise = FilterSpec.from_mapping({k: v for k, v in noise.items() if k != "gate_probability"}, "noise")
+    odometry = noise.odometry
+    data = GraphData(start=start, start_cov=start_cov, wheelbase=b, odometry_model=odometry, sensor=noise.sensor,
                      key_t=[None], observations=[[]])
     rel, cov, steps = np.zeros(3), np.zeros((3, 3)), 0
     st, sk, sr, sc = [], [], [], []
     for ev in events:
         kind = ev[0]
         if kind == PREDICT:
-            rel, G_xi, G_u = motion.odometry_step_unchecked(rel, float(ev[1]), float(ev[2]), b)
-            cov = G_xi @ cov @ G_xi.T + G_u @ motion.control_covariance_unchecked(float(ev[1]), float(ev[2]), k) @ G_u.T
+            dl, dr, dt = float(ev[1]), float(ev[2]), (float(ev[3]) if len(ev) > 3 and ev[3] is not None else None)
+            rel, G_xi, G_u = motion.odometry_step_unchecked(rel, dl, dr, b)
+            cov = G_xi @ cov @ G_xi.T + G_u @ odometry.cov_unchecked(dl, dr, dt) @ G_u.T
             steps += 1
         elif kind == FRAME:
             t = float(ev[3])
@@ -144,10 +150,10 @@ def pose_noise(pose, cov_world):
     return gtsam.noiseModel.Gaussian.Covariance(B @ cov_world @ B.T + FLOOR * FLOOR * np.eye(3))
 
 
-def observation_noise(r: float, phi: float, noise: dict):
-    """The filter's ``Q`` (eq. 10 with floors) at ``(r, φ)``, as GTSAM's bearing–range noise (bearing first)."""
-    Q = measurement.measurement_noise(r, phi, noise["k_r"], noise["k_phi"], noise["sigma_r_min"],
-                                      noise["sigma_phi_min"])
+def observation_noise(r: float, phi: float, sensor):
+    """The filter's ``Q`` (``sensor.cov``: eq. 10 with floors) at ``(r, φ)``, as GTSAM's bearing–range noise
+    (bearing first)."""
+    Q = sensor.cov(r, phi)
     return gtsam.noiseModel.Diagonal.Sigmas(np.sqrt([Q[1, 1] + FLOOR * FLOOR, Q[0, 0] + FLOOR * FLOOR]))
 
 
@@ -182,7 +188,7 @@ def keyframe_factors(data: GraphData, i: int, graph=None):
     else:
         graph.add(odometry_factor(data, i))
     for mid, r, phi in data.observations[i]:
-        graph.add(gtsam.BearingRangeFactor2D(X(i), L(mid), gtsam.Rot2(phi), r, observation_noise(r, phi, data.noise)))
+        graph.add(gtsam.BearingRangeFactor2D(X(i), L(mid), gtsam.Rot2(phi), r, observation_noise(r, phi, data.sensor)))
     return graph
 
 

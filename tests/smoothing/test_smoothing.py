@@ -110,7 +110,7 @@ def test_on_the_room_run_the_batch_map_is_at_least_as_accurate_as_the_filters(ro
 
 def test_bad_input_is_named():
     events = noise_free_events(steps=6)
-    with pytest.raises(ValueError, match="noise: missing keys"):
+    with pytest.raises(ValueError, match="noise: missing key"):
         graph.graph_data(events, (0, 0, 0), B, {"k": 0.1})
     with pytest.raises(ValueError, match="start"):
         graph.graph_data(events, (0, 0), B, NOISE)
