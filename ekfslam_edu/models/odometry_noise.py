@@ -103,18 +103,23 @@ class ForwardHeading:
 
 @dataclass(frozen=True)
 class GateRecovery:
-    """After ``rejections`` re-observations refused by the gate in a row (none accepted between), add
-    ``diag(σ_xy², σ_xy², σ_θ²)`` to the pose covariance, so the next sightings can pull a lost filter back
-    instead of the filter carrying a permanently huge heading σ. ``rejections = 0`` disables the rule."""
+    """When the gate has refused ``rejections`` re-observations in a row, of at least ``landmarks`` different
+    landmarks (none accepted between), add ``diag(σ_xy², σ_xy², σ_θ²)`` to the pose covariance, so the next
+    sightings can pull a lost filter back instead of the filter carrying a permanently huge heading σ.
+    One landmark refused again and again is a misread or a moved landmark, not a lost robot: it does not
+    fire the rule. ``rejections = 0`` disables it."""
 
     rejections: int
     sigma_xy: float
     sigma_theta: float
+    landmarks: int = 2
 
     def __post_init__(self):
-        n = self.rejections
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-            raise ValueError(f"GateRecovery: 'rejections' must be an integer >= 0, got {n!r}")
+        for key in ("rejections", "landmarks"):
+            n = getattr(self, key)
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+                raise ValueError(f"GateRecovery: {key!r} must be an integer >= 0, got {n!r}")
+            object.__setattr__(self, key, int(n))
         for key in ("sigma_xy", "sigma_theta"):
             object.__setattr__(self, key, _nonnegative({key: getattr(self, key)}, key, "GateRecovery"))
 
@@ -122,5 +127,6 @@ class GateRecovery:
         """The 3 x 3 covariance added to the pose block when the rule fires."""
         return np.diag([self.sigma_xy ** 2, self.sigma_xy ** 2, self.sigma_theta ** 2])
 
-    def fires(self, refused_in_a_row: int) -> bool:
-        return self.rejections > 0 and refused_in_a_row >= self.rejections
+    def fires(self, refused_in_a_row: int, distinct_landmarks: int) -> bool:
+        """Whether ``refused_in_a_row`` refusals of ``distinct_landmarks`` different landmarks fire the rule."""
+        return self.rejections > 0 and refused_in_a_row >= self.rejections and distinct_landmarks >= self.landmarks

@@ -58,8 +58,11 @@ def test_mapping_round_trip_and_bad_input():
 
 def test_gate_recovery():
     rule = GateRecovery(3, 0.2, 0.17)
-    assert not rule.fires(2) and rule.fires(3)
+    assert not rule.fires(2, 2) and rule.fires(3, 2)
+    assert not rule.fires(10, 1)                 # one landmark refused again and again: a misread, not lost
     np.testing.assert_allclose(np.diag(rule.widening()), [0.04, 0.04, 0.17 ** 2])
-    assert not GateRecovery(0, 0.2, 0.17).fires(100)
+    assert not GateRecovery(0, 0.2, 0.17).fires(100, 5)
     with pytest.raises(ValueError, match="rejections"):
         GateRecovery(-1, 0.2, 0.1)
+    with pytest.raises(ValueError, match="landmarks"):
+        GateRecovery(3, 0.2, 0.1, landmarks=1.5)
