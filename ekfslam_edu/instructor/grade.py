@@ -1,5 +1,5 @@
 """Grade a class: ``python -m ekfslam_edu grade DIR... --out grades.csv [--jobs N] [--timeout S] [--seed K]
-[--isolation {namespaces,none}]``.
+[--isolation {namespaces,none}] [--roster CSV --gradebook CSV --feedback DIR]`` (:mod:`~ekfslam_edu.instructor.gradebook`).
 
 Each ``DIR`` is one learner's copy: a folder of the course's notebooks (or a checkout whose ``notebooks/``
 holds them); the learner is the folder's name. The exercises are read from the instructor notebooks
@@ -30,7 +30,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from ekfslam_edu.instructor import grade_notebook, sandbox, student_edition
+from ekfslam_edu.instructor import grade_notebook, gradebook, sandbox, student_edition
 from ekfslam_edu.util import atomic, cli as _cli
 
 COLUMNS = ("learner", "notebook", "exercise", "status", "detail")
@@ -171,6 +171,11 @@ def cli(argv) -> int:
                             help="the hidden cases' seed (default: drawn at random and printed)")
         parser.add_argument("--notebooks", default=str(student_edition.NOTEBOOKS),
                             help="the instructor notebooks the exercises are read from (default: the checkout's)")
+        parser.add_argument("--roster", default=None, help="CSV with columns folder,id: the LMS id of each learner folder")
+        parser.add_argument("--gradebook", default=None,
+                            help="also write the wide CSV an LMS imports: id, folder, points per notebook, total")
+        parser.add_argument("--feedback", default=None, metavar="DIR",
+                            help="also write one short feedback file per learner (<id>.txt) into DIR")
         parser.add_argument("--isolation", choices=sandbox.LEVELS, default="namespaces",
                             help="namespaces (default: each exercise in Linux namespaces, as an unprivileged user "
                                  "when run as root, with limits) or none (a separate process with limits only)")
@@ -182,11 +187,23 @@ def cli(argv) -> int:
             raise ValueError(f"grade: {grade_notebook.MISSING} (grading needs the instructor's tools: "
                              "pip install -r requirements-test.txt)")
         out = atomic.writable_file(args.out, "--out")
+        book = None if args.gradebook is None else atomic.writable_file(args.gradebook, "--gradebook")
+        if args.feedback is not None:
+            atomic.check_replaceable(args.feedback, True, "--feedback", "grade")
+        roster = gradebook.read_roster(args.roster) if args.roster else {}
         course = course_exercises(args.notebooks)
         seed = secrets.randbelow(2**32) if args.seed is None else args.seed
         start = time.perf_counter()
         rows = grade_class(args.dirs, course, jobs=args.jobs, timeout=args.timeout, seed=seed, isolation=args.isolation)
         atomic.write_text(out, to_csv(rows))
+        learners = list(dict.fromkeys(r["learner"] for r in rows))
+        if book is not None:
+            atomic.write_text(book, gradebook.gradebook_csv(rows, course, roster, cell))
+        if args.feedback is not None:
+            gradebook.write_feedback(args.feedback, rows, course, roster)
+        unknown = [n for n in learners if roster and n not in roster]
+        if unknown:
+            print(f"{len(unknown)} folder(s) not in --roster, their id is the folder name: {', '.join(unknown[:5])}")
         seconds = time.perf_counter() - start
         graded = len({r["learner"] for r in rows if r["notebook"]})
         print(table(rows, course))
