@@ -253,7 +253,7 @@ SEARCH_SLIPS = {
 
 @exercise("jcbb")
 def check_jcbb(func) -> None:
-    """Check ``func(d2, gate, joint_nis, limits) -> pairing`` against the package's JCBB on six seeded frames."""
+    """Check ``func(d2, gate, joint_nis, limits) -> pairing`` against the package's JCBB on seven seeded frames."""
     cases = jcbb_cases()
     gate = compatibility.chi2_threshold(0.99, 2)
     for name, pred, z, Q in cases:
@@ -306,29 +306,37 @@ HINTS = {
         "The innovation is ν = z − ẑ: the observation minus the prediction, a 2-vector (range, bearing).",
         "Bearings live on a circle: wrap ν's second entry to (−π, π], e.g. (a + π) % (2π) − π.",
         "d² = νᵀ S⁻¹ ν; solve the linear system instead of inverting: np.linalg.solve(S, nu).",
-        "Work on copies as floats, wrap only the bearing entry, then the quadratic form with a solve; return a float.",
+        "Test by hand before the check: ν = (0.1, 0) with S = diag(0.01, 1) gives d² = 1, and a bearing "
+         "innovation of 2π − 0.01 must count as −0.01.",
     ],
     "nn_decision": [
         "Find the nearest landmark first: j = np.argmin(d2_row) (an empty row means no landmark: new).",
-        "Pair only when d2_row[j] ≤ gate and d2_row[j] ≤ α; Table 10.2 creates a new landmark when the best d² > α.",
-        "Between the two thresholds the observation is ambiguous: return 'reject' and let later frames decide.",
-        "Check the empty row first, then the nearest d² against min(gate, α), then against α alone.",
+        "Pair only when d2_row[j] ≤ gate and d2_row[j] ≤ α; Table 10.2 creates a new landmark when the best "
+         "d² > α.",
+        "Between the two thresholds the observation is ambiguous: return 'reject' and let later frames "
+         "decide.",
+        "Three outcomes, three questions: decide the order in which to ask 'is there any landmark at all?', "
+         "'is the nearest close enough to pair?' and 'is it far enough to be new?'.",
     ],
     "joint_test": [
         "Stack the k innovations into one vector of length 2k and use the joint S as given (2k x 2k).",
         "D² = νᵀ S⁻¹ ν exactly as for one pairing; the cross blocks of S must stay in.",
-        "The threshold is the χ² quantile with 2k degrees of freedom: scipy.stats.chi2.ppf(probability, nu.size).",
-        "Return D² as a float and the quantile at the given probability, both as plain numbers.",
+        "The threshold is the χ² quantile with 2k degrees of freedom; scipy.stats.chi2.ppf takes the "
+         "probability and the degrees of freedom.",
+        "Check by hand: at probability 0.99 the threshold is about 9.21 for one pairing and about 13.28 for "
+         "two; return both numbers as plain floats.",
     ],
     "jcbb": [
         "Search depth first over the observations in order: at observation i, try each of its individually "
-        "compatible landmarks (d2[i, j] ≤ gate) that the hypothesis does not use yet, then try leaving it unpaired.",
+         "compatible landmarks (d2[i, j] ≤ gate) that the hypothesis does not use yet, then try leaving it "
+         "unpaired.",
         "Adding the pairing (i, j) is allowed only if the whole hypothesis stays jointly compatible: "
-        "joint_nis(pairs + [(i, j)]) ≤ limits[len(pairs) + 1].",
-        "When all observations are decided, compare with the best so far: more pairings wins; equal pairings, the "
-        "smaller joint D² wins. Keep the best in a variable the recursion can update (a dict or nonlocal).",
-        "The bound: leaving observation i unpaired is worth exploring only while the pairings so far plus the "
-        "observations still to decide could equal the best; return the best as one entry per observation.",
+         "joint_nis(pairs + [(i, j)]) ≤ limits[len(pairs) + 1].",
+        "When all observations are decided, compare with the best so far: more pairings wins; equal "
+         "pairings, the smaller joint D² wins. Keep the best in a variable the recursion can update (a dict "
+         "or nonlocal).",
+        "The bound concerns the 'unpaired' branch only: before exploring it, compare the most pairings it "
+         "could still reach with the best hypothesis found so far.",
     ],
 }
 hint = hint_ladder(HINTS)
