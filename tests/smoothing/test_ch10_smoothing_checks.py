@@ -16,7 +16,7 @@ def learners_answer(xi, xj, rel):
     e = np.array([xj[0] - xi[0] - dx, xj[1] - xi[1] - dy, xj[2] - xi[2] - rel[2]])
     e[2] = (e[2] + math.pi) % (2 * math.pi) - math.pi
     G = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-    return e, -G, np.eye(3)
+    return e, -G, np.identity(3)
 
 
 def test_a_right_answer_passes(capsys):
