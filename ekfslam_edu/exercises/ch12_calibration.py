@@ -20,14 +20,14 @@ HINTS = {
     "range_ratio": [
         "A pinhole camera sees a marker of side L at range r as s = f L / r pixels: r = f L / s.",
         "If every edge moves by δ outwards, the apparent side is s + 2δ (both opposite edges move).",
-        "The measured range uses the apparent side: r_measured / r_true is the true side over the apparent "
-        "one (for small δ a first-order form is accepted too).",
+        "The measured range comes from the apparent side through the same pinhole formula: write r_measured "
+         "and r_true with it and divide — f and L cancel (for small δ a first-order form is accepted too).",
     ],
     "offset_edges": [
         "Work side by side: side i runs from corner i to corner i+1.",
         "Move each side along its unit normal, the one pointing away from the centre of the four corners.",
-        "Corner i is where the moved side i−1 meets the moved side i: intersect the two moved lines (a 2×2 "
-        "linear system in the two line parameters).",
+        "Each new corner is where two neighbouring moved sides cross: write each moved side as a point plus "
+         "a multiple of its direction, and solve for the two multiples where they meet.",
     ],
 }
 hint = hint_ladder(HINTS)
