@@ -58,7 +58,8 @@ def as_run_result(result, smoothed: solve.Smoothed):
     """The filter's ``result`` with the smoother's trajectory, covariances and map in its place.
 
     The updates keep their decisions (what was used, what the gate rejected) but no NIS: a smoother has no
-    innovation, so the summary's NIS numbers are ``null``.
+    innovation, so the summary's NIS numbers are ``null``. ``seconds`` is the smoother's own time (the
+    filter's run it started from is not counted).
     """
     if smoothed.t is None or len(smoothed.t) != len(result.t) or not np.allclose(smoothed.t, result.t):
         raise ValueError("smoothed: its samples are not the filter run's (built from other events?)")
