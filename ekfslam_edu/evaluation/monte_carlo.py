@@ -36,13 +36,14 @@ from ekfslam_edu.filter.spec import SPEC_KEYS, FilterSpec
 from ekfslam_edu.models.motion import odometry_step_batch
 from ekfslam_edu.util.cli import Parser, nonnegative_float, open_probability, positive_float, positive_int
 
-__all__ = ["RunResult", "MonteCarloResult", "run_filter", "monte_carlo", "cli"]
+__all__ = ["FilterRun", "MonteCarloResult", "run_filter", "monte_carlo", "cli"]
 
 
 # ---------------------------------------------------------------------------------- the filter
 @dataclass
-class RunResult:
-    """One run of the filter: estimates after each step (index 0 is the start)."""
+class FilterRun:
+    """One Monte Carlo run of the filter: estimates after each step (index 0 is the start); not the run
+    loop's :class:`ekfslam_edu.runs.result.RunResult`."""
 
     poses: np.ndarray                # (T+1, 3)
     pose_covs: np.ndarray            # (T+1, 3, 3)
@@ -51,7 +52,7 @@ class RunResult:
     slam: EKFSLAM                    # the filter at the end (map, full covariance)
 
 
-def run_filter(world: World, run: int = 0, filter_kwargs: dict | None = None) -> RunResult:
+def run_filter(world: World, run: int = 0, filter_kwargs: dict | None = None) -> FilterRun:
     """Run :class:`EKFSLAM` on run ``run`` of ``world``.
 
     The filter gets the world's measured controls and observations and, unless ``filter_kwargs``
@@ -79,7 +80,7 @@ def run_filter(world: World, run: int = 0, filter_kwargs: dict | None = None) ->
                 nis_val.append(res.nis)
         poses[t + 1] = slam.pose
         covs[t + 1] = slam.pose_cov
-    return RunResult(poses, covs, np.asarray(nis_step, dtype=int), np.asarray(nis_val, dtype=float), slam)
+    return FilterRun(poses, covs, np.asarray(nis_step, dtype=int), np.asarray(nis_val, dtype=float), slam)
 
 
 # ---------------------------------------------------------------------------------- Monte Carlo

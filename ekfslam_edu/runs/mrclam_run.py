@@ -131,7 +131,7 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise: dict | None = None, stream=None
     re_obs = [u for _, u in trace.updates if not u.new_landmark]
     rejected = sum(1 for u in re_obs if not u.accepted)
     t = np.asarray(stream.t, dtype=float)
-    sensor = sensor_limit(trace, robot.truth_at, robot.landmarks, slam.noise)
+    sensor = sensor_limit(trace, robot.truth_at, robot.landmarks, slam.sensor.cov)
     head = {"dataset": robot.folder.name, "robot": robot.robot}
     tail = {"rejected_fraction": rejected / len(re_obs) if re_obs else 0.0,
             "dead_reckoning_rmse_aligned_m": _aligned_position_rmse(dr[ok], truth[ok]),

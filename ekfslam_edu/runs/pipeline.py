@@ -88,7 +88,7 @@ def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs
     ds_l, ds_r = run.wheel_displacements()
     start = np.array(run.truth_poses[0], dtype=float)
     truth = np.asarray(run.truth_poses, dtype=float)
-    sensor = sensor_limit(trace, truth_at(run), run.markers, slam.noise)
+    sensor = sensor_limit(trace, truth_at(run), run.markers, slam.sensor.cov)
     return RunResult(name=run.name, source="frames" if use_frames else "observations", t=trace.pose_t,
                      poses=trace.poses, pose_covs=trace.pose_covs,
                      dead_reckoning=dead_reckoning(start, ds_l, ds_r, run.wheelbase), truth=truth,

@@ -8,36 +8,28 @@ after the rigid alignment of the map) and, given known association's result on t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
+from ekfslam_edu.association.interface import Association
+from ekfslam_edu.association.jcbb import JCBB
+from ekfslam_edu.association.rules import KnownAssociation
 from ekfslam_edu.evaluation import metrics
-from ekfslam_edu.evaluation.association_eval import AssociationLog, sensor_scores
-from ekfslam_edu.runs.loop import drive
+from ekfslam_edu.evaluation.association_eval import sensor_scores
+from ekfslam_edu.filter.slam import EKFSLAM
+from ekfslam_edu.runs.loop import Trace, drive
 
 
-@dataclass
-class Replay:
-    """What :func:`replay` produced: the filter at the end, the recorded poses and the scoring log."""
-
-    slam: object
-    poses: np.ndarray
-    log: AssociationLog
-    nodes: list = field(default_factory=list)       # JCBB hypotheses examined per frame with observations
-    frame_cost: list = field(default_factory=list)  # (observations, JCBB hypotheses or 0, seconds) per such frame
-
-
-def replay(slam, association, events) -> Replay:
+def replay(slam: EKFSLAM, association: Association, events: Iterable) -> Trace:
     """Run ``slam`` with ``association`` over ``events`` (:mod:`ekfslam_edu.runs.events`), scoring every
-    frame against the true ids."""
-    tr = drive(slam, events, association=association)
-    nodes = [c[1] for c in tr.frame_cost] if association.name == "jcbb" else []
-    return Replay(tr.slam, tr.poses, tr.association_log, nodes, tr.frame_cost)
+    frame against the true ids: the loop's :class:`~ekfslam_edu.runs.loop.Trace` (``slam``, ``poses``,
+    ``association_log``, ``frame_cost``)."""
+    return drive(slam, events, association=association)
 
 
-def evaluate(slam, association, events, true_markers: dict, truth_poses=None, truth_valid=None,
-             reference: dict | None = None) -> dict:
+def evaluate(slam: EKFSLAM, association: Association, events: Iterable, true_markers: dict, truth_poses=None,
+             truth_valid=None, reference: dict | None = None) -> dict:
     """Replay ``events`` with ``association`` and score it.
 
     :meth:`AssociationLog.summary` (precision, recall, spurious and missed landmarks, landmark RMSE as
@@ -45,10 +37,10 @@ def evaluate(slam, association, events, true_markers: dict, truth_poses=None, tr
     the truth: the map frame's gauge drifts on long runs), ``pose_rmse`` against ``truth_poses`` (one per
     recorded pose; ``truth_valid`` masks samples without trustworthy truth), and, given the ``reference``
     result of known association on the same run, ``landmark_rmse_ratio`` and
-    ``landmark_rmse_aligned_ratio`` (this / known's). ``replay`` holds the :class:`Replay`.
+    ``landmark_rmse_aligned_ratio`` (this / known's). ``replay`` holds the loop's trace.
     """
     rp = replay(slam, association, events)
-    s = rp.log.summary(rp.slam, true_markers)
+    s = rp.association_log.summary(rp.slam, true_markers)
     rep = s["representatives"]
     if len(rep) >= 2:
         est = np.array([rp.slam.landmarks[rep[t]] for t in rep])
@@ -68,15 +60,17 @@ def evaluate(slam, association, events, true_markers: dict, truth_poses=None, tr
     if reference is not None:
         s["landmark_rmse_ratio"] = s["landmark_rmse"] / reference["landmark_rmse"]
         s["landmark_rmse_aligned_ratio"] = s["landmark_rmse_aligned"] / reference["landmark_rmse_aligned"]
-    s["jcbb_nodes_max"] = max(rp.nodes) if rp.nodes else 0
+    nodes = [c[1] for c in rp.frame_cost] if isinstance(association, JCBB) else []   # hypotheses per frame
+    s["jcbb_nodes_max"] = max(nodes) if nodes else 0
     s["replay"] = rp
     return s
 
 
-def sensor_limit(trace, truth_at, true_markers: dict, noise) -> dict:
+def sensor_limit(trace: Trace, truth_at: Callable, true_markers: dict, noise: Callable) -> dict:
     """The associator of ``trace`` given the true pose (``truth_at(t)``) and map at every frame it saw:
-    :func:`ekfslam_edu.evaluation.association_eval.sensor_scores` (empty for known ids)."""
-    if trace.association is None or trace.association.name == "known":
+    :func:`ekfslam_edu.evaluation.association_eval.sensor_scores` (empty for known ids); ``noise(r, φ)`` is
+    the measurement covariance (a filter's ``sensor.cov``)."""
+    if trace.association is None or isinstance(trace.association, KnownAssociation):
         return {}
     frames = [(truth_at(t), obs, ids) for t, obs, ids in trace.frame_observations]
     return sensor_scores(trace.association, frames, true_markers, noise)

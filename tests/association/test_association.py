@@ -285,17 +285,17 @@ def test_known_association_reproduces_the_pipeline_bit_for_bit(room):
     assert np.array_equal(rp.slam.mean, ref.slam.mean)
     assert np.array_equal(rp.slam.cov, ref.slam.cov)
     assert np.array_equal(rp.poses, ref.poses)
-    assert rp.log.summary(rp.slam, room.markers)["association_precision"] == 1.0
+    assert rp.association_log.summary(rp.slam, room.markers)["association_precision"] == 1.0
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["nn", "jcbb"])
 def test_room_without_ids_meets_the_target(room, name):
-    known = RP.replay(_filter(room), A.KnownAssociation(), EV.room_events(room)).log
+    known = RP.replay(_filter(room), A.KnownAssociation(), EV.room_events(room)).association_log
     ref = RP.replay(_filter(room), A.KnownAssociation(), EV.room_events(room))
-    ref_rmse = ref.log.summary(ref.slam, room.markers)["landmark_rmse"]
+    ref_rmse = ref.association_log.summary(ref.slam, room.markers)["landmark_rmse"]
     rp = RP.replay(_filter(room), A.make_association(name), EV.room_events(room))
-    s = rp.log.summary(rp.slam, room.markers)
+    s = rp.association_log.summary(rp.slam, room.markers)
     assert known.n_observations == s["n_observations"]
     assert s["association_precision"] >= 0.99
     assert s["landmarks_mapped"] == 24 and s["missed_landmarks"] == 0
