@@ -30,7 +30,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from ekfslam_edu.instructor import grade_notebook, gradebook, sandbox, student_edition
+from ekfslam_edu.instructor import gradebook, gradescope, grade_notebook, sandbox, student_edition
 from ekfslam_edu.util import atomic, cli as _cli
 
 COLUMNS = ("learner", "notebook", "exercise", "status", "detail")
@@ -157,12 +157,28 @@ def to_csv(rows) -> str:
     return buf.getvalue()
 
 
+def _bundle(args) -> int:
+    if args.dirs or args.out:
+        raise ValueError("--gradescope-bundle: grades on Gradescope; give no DIR and no --out with it")
+    zip_path = atomic.writable_file(args.gradescope_bundle, "--gradescope-bundle")
+    course = course_exercises(args.notebooks)
+    seed = secrets.randbelow(2**32) if args.seed is None else args.seed
+    n = gradescope.write_bundle(zip_path, course, seed=seed, isolation=args.isolation, timeout=args.timeout,
+                                checkout=Path(args.notebooks).resolve().parent)
+    print(f"wrote {zip_path}: a Gradescope autograder for {sum(len(e) for e in course.values())} exercises in "
+          f"{len(course)} notebooks ({n} course files, --isolation {args.isolation}, hidden cases --seed {seed})")
+    return 0
+
+
 def cli(argv) -> int:
     def main(argv):
         parser = _cli.Parser(prog="python -m ekfslam_edu grade",
                              description="Grade a class: execute each learner's notebooks and check their functions.")
-        parser.add_argument("dirs", nargs="+", metavar="DIR", help="one folder of notebooks per learner")
-        parser.add_argument("--out", required=True, help="the CSV to write (learner,notebook,exercise,status,detail)")
+        parser.add_argument("dirs", nargs="*", metavar="DIR", help="one folder of notebooks per learner")
+        parser.add_argument("--out", default=None, help="the CSV to write (learner,notebook,exercise,status,detail)")
+        parser.add_argument("--gradescope-bundle", default=None, metavar="ZIP",
+                            help="instead of grading here, write a Gradescope autograder (setup.sh, run_autograder, "
+                                 "the hidden cases' seed) that grades each submission with the same sandboxed checks")
         parser.add_argument("--jobs", type=_cli.positive_int, default=1, help="notebooks graded at once (default 1)")
         parser.add_argument("--timeout", type=_cli.positive_float, default=120.0,
                             help="seconds for one notebook's run (a run that times out is tried once more in a "
@@ -180,12 +196,19 @@ def cli(argv) -> int:
                             help="namespaces (default: each exercise in Linux namespaces, as an unprivileged user "
                                  "when run as root, with limits) or none (a separate process with limits only)")
         args = _cli.parse_args(parser, argv)
-        if args.isolation == "namespaces" and sandbox.isolation_available() != "namespaces":
+        if args.gradescope_bundle is None and args.isolation == "namespaces" \
+                and sandbox.isolation_available() != "namespaces":
             raise ValueError("--isolation namespaces: this machine cannot make Linux namespaces (unshare failed); "
                              "grade elsewhere, or accept process limits only with --isolation none")
         if grade_notebook.MISSING:
             raise ValueError(f"grade: {grade_notebook.MISSING} (grading needs the instructor's tools: "
                              "pip install -r requirements-test.txt)")
+        if args.gradescope_bundle is not None:
+            return _bundle(args)
+        if args.out is None:
+            raise ValueError("--out: required (the CSV to write)")
+        if not args.dirs:
+            raise ValueError("DIR: at least one learner folder (or --gradescope-bundle ZIP)")
         out = atomic.writable_file(args.out, "--out")
         book = None if args.gradebook is None else atomic.writable_file(args.gradebook, "--gradebook")
         if args.feedback is not None:

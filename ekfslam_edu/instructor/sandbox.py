@@ -2,7 +2,7 @@
 
 :func:`isolation_available` says what this machine gives: ``namespaces`` (Linux mount, pid, network, IPC
 and UTS namespaces through ``unshare(1)``, a user namespace when not root) or ``none`` (a separate process
-with limits only). :func:`start` launches :mod:`~ekfslam_edu.instructor.sandbox_worker` with the wire on
+with limits only; as root, under uid 65534). :func:`start` launches :mod:`~ekfslam_edu.instructor.sandbox_worker` with the wire on
 two pipes. Under ``namespaces`` this module's :func:`enter` (pid 1 of the new namespaces, still trusted) builds
 a fresh root on a tmpfs: the system and Python read-only, ``/pkg`` (a copy of the package from which the
 exercise's answers are physically removed, :func:`package_copy`) read-only, ``/home/learner`` (a copy of
@@ -182,21 +182,30 @@ def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook:
     config = {"scratch": str(scratch), "package": str(package), "learner": str(learner), "notebook": notebook,
               "names": names, "python": sys.executable, "drop": os.geteuid() == 0, "rfd": to_child,
               "wfd": to_parent, **limits}
+    drop = {}
+    if os.geteuid() == 0:
+        for p in [learner, *learner.rglob("*")]:
+            os.chown(p, NOBODY, NOBODY, follow_symlinks=False)
     if isolation == "namespaces":
-        if os.geteuid() == 0:
-            for p in [learner, *learner.rglob("*")]:
-                os.chown(p, NOBODY, NOBODY, follow_symlinks=False)
         cmd = [*_unshare_command(), sys.executable, "-B", "-m", "ekfslam_edu.instructor.sandbox", json.dumps(config)]
         env, cwd = {**os.environ}, str(scratch)
     else:
         cmd = [sys.executable, "-B", "-m", "ekfslam_edu.instructor.sandbox_worker", notebook, json.dumps(names),
                str(to_child), str(to_parent), json.dumps(limits)]
         env, cwd = _environment(str(package)), str(learner)
+        if os.geteuid() == 0 and _others_can_run(Path(sys.executable).resolve()):   # still not root: the
+            os.chmod(scratch, 0o711)                                                   # grader's files stay 0700
+            drop = {"user": NOBODY, "group": NOBODY, "extra_groups": []}
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            pass_fds=(to_child, to_parent), cwd=cwd, env=env, start_new_session=True)
+                            pass_fds=(to_child, to_parent), cwd=cwd, env=env, start_new_session=True, **drop)
     os.close(to_child)
     os.close(to_parent)
     return proc, from_child, from_parent
+
+
+def _others_can_run(path: Path) -> bool:
+    """Whether a user other than the owner can reach and execute ``path`` (uid 65534 runs the worker)."""
+    return all(os.stat(p).st_mode & 0o001 for p in [path, *path.parents])
 
 
 def stop(proc) -> None:

@@ -18,6 +18,13 @@ from IPython.core.interactiveshell import InteractiveShell
 from ekfslam_edu.instructor import sandbox, wire
 
 
+class Shell(InteractiveShell):
+    """IPython without a front end: ``%matplotlib`` is a no-op (the backend is Agg)."""
+
+    def enable_gui(self, gui=None):
+        return None
+
+
 def _cells(path: str) -> list[str]:
     with open(path, encoding="utf-8") as f:
         nb = json.load(f)
@@ -29,7 +36,8 @@ def run(path: str, names: list[str]) -> dict:
     cells = _cells(path)
     defining = [k for k, src in enumerate(cells)
                 if any(re.search(rf"^(?:async\s+)?(?:def|class)\s+{re.escape(n)}\b", src, re.M) for n in names)]
-    shell = InteractiveShell.instance()
+    shell = Shell.instance()
+    shell.register_magic_function(lambda line: None, "line", "matplotlib")    # Agg already; no GUI here
     errors = {}
     for k, src in enumerate(cells[:max(defining) + 1] if defining else []):
         result = shell.run_cell(src, store_history=False, silent=True)

@@ -12,12 +12,14 @@ format is the learner's error (:class:`WireError`), never a crash of the grader.
 from __future__ import annotations
 
 import base64
+import importlib
 import dataclasses
 import json
 import math
 import os
 import re
 import select
+import sys
 import time
 import types
 
@@ -56,6 +58,77 @@ class Remote:
         return f"<{self.__name__} in the sandbox>"
 
 
+class Record(tuple):
+    """A named tuple that came over the wire: a tuple whose fields are also attributes."""
+
+    def __new__(cls, fields, values):
+        self = super().__new__(cls, values)
+        self._names = dict(zip(fields, range(len(values)), strict=True))
+        return self
+
+    def __getattr__(self, name):
+        names = self.__dict__.get("_names", {})
+        if name in names:
+            return self[names[name]]
+        raise AttributeError(name)
+
+
+#: the sympy names an expression may be rebuilt from (never ``sympify``: that is ``eval``)
+SYMPY = {"Add", "Mul", "Pow", "Symbol", "Integer", "Rational", "Float", "sin", "cos", "tan", "atan", "atan2",
+         "asin", "acos", "sqrt", "exp", "log", "Abs", "sign", "Matrix", "pi", "E", "Max", "Min", "Piecewise"}
+
+
+def _symbolic(value, encode):
+    """A sympy expression or matrix as a tree of whitelisted names, else ``None``."""
+    sympy = sys.modules.get("sympy")
+    if sympy is None:
+        return None
+    if isinstance(value, sympy.MatrixBase):
+        return {"$sm": [value.rows, value.cols, [_symbolic(v, encode) or encode(v) for v in value]]}
+    if not isinstance(value, sympy.Basic):
+        return None
+    if isinstance(value, sympy.Symbol):
+        return {"$sy": ["Symbol", value.name]}
+    if isinstance(value, sympy.Integer):
+        return {"$sy": ["Integer", int(value)]}
+    if isinstance(value, sympy.Rational):
+        return {"$sy": ["Rational", int(value.p), int(value.q)]}
+    if isinstance(value, sympy.Float):
+        return {"$sy": ["Float", str(value)]}
+    if value is sympy.pi or value is sympy.E:
+        return {"$sy": ["pi" if value is sympy.pi else "E"]}
+    if isinstance(value, (sympy.Add, sympy.Mul, sympy.Pow, sympy.Function)) and type(value).__name__ in SYMPY:
+        args = [_symbolic(a, encode) for a in value.args]
+        return None if any(a is None for a in args) else {"$sy": [type(value).__name__, *args]}
+    return None
+
+
+def _from_symbolic(tag, body, decode):
+    sympy = importlib.import_module("sympy")
+    if tag == "$sm":
+        rows, cols, entries = body if len(body) == 3 else (None, None, None)
+        if not (isinstance(rows, int) and isinstance(cols, int) and isinstance(entries, list)
+                and rows * cols == len(entries)):
+            raise WireError("a symbolic matrix whose shape does not fit its entries")
+        return sympy.Matrix(rows, cols, [decode(e) for e in entries])
+    name, *args = body if body else ("",)
+    if name not in SYMPY:
+        raise WireError(f"a symbolic expression with {str(name)[:40]!r}, which the grader does not rebuild")
+    if name == "Symbol" and len(args) == 1 and isinstance(args[0], str):
+        return sympy.Symbol(args[0][:100])
+    if name == "Integer" and len(args) == 1 and isinstance(args[0], int):
+        return sympy.Integer(args[0])
+    if name == "Rational" and len(args) == 2 and all(isinstance(a, int) for a in args) and args[1]:
+        return sympy.Rational(args[0], args[1])
+    if name == "Float" and len(args) == 1 and isinstance(args[0], str) and re.fullmatch(r"[-+0-9.eE]{1,60}", args[0]):
+        return sympy.Float(args[0])
+    if name in ("pi", "E") and not args:
+        return getattr(sympy, name)
+    if name in ("Symbol", "Integer", "Rational", "Float", "pi", "E", "Matrix"):
+        raise WireError("a symbolic atom of the wrong form")
+    return getattr(sympy, name)(*[decode(a) for a in args])
+
+
 def _exception_type(name: str) -> type:
     clean = re.sub(r"\W", "", str(name))[:60] or "Error"
     if clean == "NotImplementedError":
@@ -90,8 +163,11 @@ class Endpoint:
             return {"$nd": [value.dtype.str, list(value.shape), base64.b64encode(data.tobytes()).decode()]}
         if isinstance(value, tuple) and not hasattr(value, "_fields"):
             return {"$t": [self.encode(v, depth + 1) for v in value]}
-        if isinstance(value, tuple):                                   # a named tuple: its fields, readable
-            return {"$o": {k: self.encode(v, depth + 1) for k, v in zip(value._fields, value, strict=True)}}
+        if isinstance(value, tuple):                                   # a named tuple: a tuple with its fields
+            return {"$nt": [[str(f) for f in value._fields], [self.encode(v, depth + 1) for v in value]]}
+        symbolic = _symbolic(value, lambda v: self.encode(v, depth + 1))
+        if symbolic is not None:
+            return symbolic
         if isinstance(value, list):
             return [self.encode(v, depth + 1) for v in value]
         if isinstance(value, (set, frozenset)):
@@ -129,6 +205,11 @@ class Endpoint:
             return {self.decode(v, depth + 1) for v in body}
         if tag == "$d" and isinstance(body, list) and all(isinstance(p, list) and len(p) == 2 for p in body):
             return {self.decode(k, depth + 1): self.decode(v, depth + 1) for k, v in body}
+        if tag == "$nt" and isinstance(body, list) and len(body) == 2 and all(isinstance(b, list) for b in body) \
+                and len(body[0]) == len(body[1]) and all(isinstance(f, str) for f in body[0]):
+            return Record(body[0], [self.decode(v, depth + 1) for v in body[1]])
+        if tag in ("$sy", "$sm") and isinstance(body, list):
+            return _from_symbolic(tag, body, lambda v: self.decode(v, depth + 1))
         if tag == "$o" and isinstance(body, dict):
             return types.SimpleNamespace(**{str(k): self.decode(v, depth + 1) for k, v in body.items()})
         if tag == "$r" and isinstance(body, int):

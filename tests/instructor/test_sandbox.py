@@ -288,3 +288,19 @@ def test_csv_cells_are_never_formulas_and_are_capped(value, expected):
     assert grade.cell(value) == expected
     long = grade.cell("=" + "x" * 200000)
     assert long.startswith("'=") and len(long) < grade.CELL_LIMIT + 60
+
+
+def test_named_tuples_and_sympy_cross_as_data_and_nothing_else_is_rebuilt():
+    import collections
+    import sympy
+    endpoint = wire.Endpoint(0, 1, trusted=True)
+    x, y = sympy.symbols("x y")
+    obs = collections.namedtuple("Obs", "marker_id r phi")(3, 1.5, -0.2)
+    for value in (obs, sympy.Matrix([[sympy.sqrt(x**2 + y**2), sympy.atan2(y, x) - sympy.Rational(1, 3)]])):
+        back = endpoint.decode(json.loads(json.dumps(endpoint.encode(value))))
+        assert back == value
+    back = endpoint.decode(json.loads(json.dumps(endpoint.encode(obs))))
+    assert back.r == 1.5 and tuple(back) == (3, 1.5, -0.2)
+    for forged in ({"$sy": ["__import__", "os"]}, {"$sy": ["Symbol", 1]}, {"$sy": ["Float", "1+__import__"]}):
+        with pytest.raises(wire.WireError):
+            endpoint.decode(forged)
