@@ -9,7 +9,8 @@ Exercises:
   NEES mean is 3, found by calling ``pose_nees_at(k)`` (robot 3). It is graded by **consistency on the
   robots it was not fitted on** (1, 2, 4, 5; :func:`ekfslam_edu.course.honesty.grade`): the median pose
   NEES mean in [1.5, 10], the median landmark NEES mean in [0.7, 6], and at least half the true landmarks
-  inside their 3σ ellipses on every robot (issue 18's targets). No value is compared with a reference.
+  inside their 3σ ellipses on every robot (issue 18's targets). No value is compared with a reference; an
+  answer that never calls ``pose_nees_at``, or returns a ``k`` it never ran the filter with, fails first.
 """
 
 from __future__ import annotations
@@ -65,6 +66,13 @@ def check_consistent_k(func) -> None:
         raise ExerciseFailed(f"consistent_k must return one number (k), got {type(got).__name__}") from exc
     if not (np.isfinite(k) and k > 0):
         raise ExerciseFailed(f"consistent_k returned k = {k!r}: the odometry noise must be a positive number")
+    if not calls:
+        raise ExerciseFailed(f"consistent_k returned k = {k:.3g} without ever calling pose_nees_at: it never ran "
+                             "the filter, so its k is a guess, not a fit — find the k whose NEES you measured at 3")
+    if not any(abs(k - c) <= 1e-9 * max(abs(k), abs(c)) for c in calls):
+        tried = ", ".join(f"{c:.3g}" for c in calls)
+        raise ExerciseFailed(f"consistent_k returned k = {k:.3g}, a value it never ran the filter with (it tried "
+                             f"{tried}): return the k whose NEES you measured, not one you did not check")
     if len(calls) > 8:
         raise ExerciseFailed(f"consistent_k ran the filter {len(calls)} times: each run costs seconds, "
                              "find k in at most 8 (a secant step in log k converges in 2-3)")

@@ -41,6 +41,14 @@ def test_consistent_k_is_graded_by_consistency_on_robots_1_2_4_5_not_by_value(ca
     assert ch09_honesty.check_consistent_k(secant)
     assert "graded on robots 1, 2, 4, 5" in capsys.readouterr().out
     with pytest.raises(ExerciseFailed, match="overconfident"):
-        ch09_honesty.check_consistent_k(lambda f, k0: k0)           # the residual fit: the NEES too high
+        ch09_honesty.check_consistent_k(lambda f, k0: (f(k0), k0)[1])             # the residual fit: NEES too high
     with pytest.raises(ExerciseFailed, match="inflated"):
-        ch09_honesty.check_consistent_k(lambda f, k0: 50 * k0)      # vague is not honest
+        ch09_honesty.check_consistent_k(lambda f, k0: (f(50 * k0), 50 * k0)[1])   # vague is not honest
+    with pytest.raises(ExerciseFailed, match="never ran the filter with"):
+        ch09_honesty.check_consistent_k(lambda f, k0: (f(k0), 2 * k0)[1])         # ran it, returned another k
+
+
+def test_consistent_k_refuses_an_answer_that_never_runs_the_filter():
+    # a blind answer (2 k0 lands in the bands today) fails before any grading, and says why
+    with pytest.raises(ExerciseFailed, match="without ever calling pose_nees_at: it never ran the filter"):
+        ch09_honesty.check_consistent_k(lambda pose_nees_at, k0: 2 * k0)
