@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 BIAS_NAMES = ("range_offset", "range_scale", "bearing_offset", "bearing_scale", "left_scale", "right_scale")
 SENSOR_ROWS = slice(3, 7)                  # the sensor's four bias rows; the wheels' two follow (rows 7-8)
@@ -68,7 +69,7 @@ class BiasBlock:
         return self.dim == 6
 
 
-def bias_jacobian(z_hat_raw, bias):
+def bias_jacobian(z_hat_raw: ArrayLike, bias: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``ẑ``, ``D`` and ``H_b`` for the unbiased prediction ``z_hat_raw = h(ξ, m)`` and biases ``b``."""
     o, s, beta, s_phi = bias
     r, phi = z_hat_raw
@@ -77,7 +78,7 @@ def bias_jacobian(z_hat_raw, bias):
             np.array([[1.0, r, 0.0, 0.0], [0.0, 0.0, 1.0, phi]]))
 
 
-def debias(z, bias):
+def debias(z: ArrayLike, bias: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``z_c = D⁻¹(z − [o, β])`` and ``∂z_c/∂b`` (2 x 4): the measurement the biases explain away."""
     o, s, beta, s_phi = bias
     rc, pc = (z[0] - o) / (1.0 + s), (z[1] - beta) / (1.0 + s_phi)
@@ -85,7 +86,8 @@ def debias(z, bias):
                                          [0.0, 0.0, -1.0 / (1.0 + s_phi), -pc / (1.0 + s_phi)]])
 
 
-def add_wheel_scales(P, n: int, G_xi, G_s, A, P_ss) -> None:
+def add_wheel_scales(P: np.ndarray, n: int, G_xi: np.ndarray, G_s: np.ndarray, A: np.ndarray,
+                     P_ss: np.ndarray) -> None:
     """After eq. 6 on the scaled displacements: add the wheel scales' columns ``G_s`` to the robot rows of ``P``
     (``A``: the robot–wheel block and ``P_ss`` the wheels' block before the step)."""
     P[:3, 3:n] += G_s @ P[WHEEL_ROWS, 3:n]
@@ -95,7 +97,8 @@ def add_wheel_scales(P, n: int, G_xi, G_s, A, P_ss) -> None:
     P[:3, :3] = 0.5 * (robot + robot.T)
 
 
-def landmark_bias_terms(P, n: int, G_p, G_b, cross, block):
+def landmark_bias_terms(P: np.ndarray, n: int, G_p: np.ndarray, G_b: np.ndarray, cross: np.ndarray,
+                        block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``Σ_mx`` and ``Σ_m`` (eq. 18) of a new landmark with the bias terms through ``G_b`` added."""
     cross = cross + G_b @ P[SENSOR_ROWS, :n]
     pb = G_p @ P[:3, SENSOR_ROWS] @ G_b.T

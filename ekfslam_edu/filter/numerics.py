@@ -20,7 +20,7 @@ import numpy as np
 from scipy.linalg import blas
 
 
-def cholesky_2x2(S, name: str = "S") -> tuple[float, float, float]:
+def cholesky_2x2(S: np.ndarray, name: str = "S") -> tuple[float, float, float]:
     """``S = L Lᵀ`` for a symmetric 2x2 ``S``; raises ``ValueError`` naming ``name`` if it is not positive definite."""
     s00, s10, s11 = float(S[0, 0]), float(S[1, 0]), float(S[1, 1])
     if s00 > 0 and math.isfinite(s00):
@@ -32,7 +32,7 @@ def cholesky_2x2(S, name: str = "S") -> tuple[float, float, float]:
     raise ValueError(f"{name} is not positive definite: {np.asarray(S).tolist()}; check Q and the noise floors")
 
 
-def whiten(L, B):
+def whiten(L: tuple[float, float, float], B: np.ndarray) -> np.ndarray:
     """``L⁻¹ b`` for every ``b`` along the last axis of ``B`` (a ``(2,)`` vector or ``(n, 2)`` rows).
 
     Forward substitution. For rows of ``Σ Hᵀ`` this is ``W = Σ Hᵀ L⁻ᵀ``; for the innovation ``ν`` it gives
@@ -48,7 +48,7 @@ def whiten(L, B):
     return out
 
 
-def unwhiten_gain(L, W):
+def unwhiten_gain(L: tuple[float, float, float], W: np.ndarray) -> np.ndarray:
     """``K = W L⁻¹`` (back substitution on each row of ``W``): with ``W = Σ Hᵀ L⁻ᵀ`` this is ``Σ Hᵀ S⁻¹``."""
     l00, l10, l11 = L
     K = np.empty_like(W)
@@ -61,7 +61,7 @@ def unwhiten_gain(L, W):
 DOWNDATE_BLOCK_ENTRIES = 1 << 16
 
 
-def symmetric_downdate(P, W, n: int) -> None:
+def symmetric_downdate(P: np.ndarray, W: np.ndarray, n: int) -> None:
     """``P[:n, :n] -= W Wᵀ`` in place, as two rank-1 updates, ``P -= w₀w₀ᵀ`` then ``P -= w₁w₁ᵀ``.
 
     ``P`` is C-contiguous and square with zeros outside ``P[:n, :n]`` (the rows may be longer than ``n``).
@@ -100,7 +100,7 @@ def row_length(n: int) -> int:
     return 8 * (lines + 1 - lines % 2)
 
 
-def lay_out(store, P, n: int, ld: int):
+def lay_out(store: np.ndarray, P: np.ndarray, n: int, ld: int) -> np.ndarray:
     """``P[:n, :n]`` copied to the start of the flat ``store`` as a C-contiguous ``(ld, ld)`` array, zero
     elsewhere, which is returned. O(n²); ``store`` may be the buffer ``P`` already lives in."""
     active = P[:n, :n].copy()
@@ -111,7 +111,8 @@ def lay_out(store, P, n: int, ld: int):
     return out
 
 
-def joseph_update(P, K, H_nu, cols, Q, out) -> None:
+def joseph_update(P: np.ndarray, K: np.ndarray, H_nu: np.ndarray, cols: list, Q: np.ndarray,
+                  out: np.ndarray) -> None:
     """``out ← (I−KH) P (I−KH)ᵀ + K Q Kᵀ``, exactly symmetric, with ``H`` nonzero in ``cols`` only — O(n²).
 
     ``P`` is not modified, so the caller can check ``out`` before committing it.

@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 _TWO_PI = 2.0 * math.pi
 
 
-def wrap_angle(angle):
+def wrap_angle(angle: ArrayLike) -> float | np.ndarray:
     """Wrap an angle (or array of angles) in radians to the half-open interval (-π, π].
 
     ``π`` maps to ``π`` and ``-π`` maps to ``π`` too, so a bearing difference never jumps by 2π.
@@ -22,7 +23,7 @@ def wrap_angle(angle):
 
 
 # ---------------------------------------------------------------- SE(2)
-def se2_compose(a, b) -> np.ndarray:
+def se2_compose(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Pose ``a ⊕ b``: the pose ``b`` given in frame ``a``, expressed in ``a``'s parent frame."""
     xa, ya, ta = a
     xb, yb, tb = b
@@ -30,14 +31,14 @@ def se2_compose(a, b) -> np.ndarray:
     return np.array([xa + c * xb - s * yb, ya + s * xb + c * yb, wrap_angle(ta + tb)])
 
 
-def se2_inverse(a) -> np.ndarray:
+def se2_inverse(a: ArrayLike) -> np.ndarray:
     """The pose ``⊖a`` with ``a ⊕ (⊖a) = (0, 0, 0)``."""
     x, y, t = a
     c, s = np.cos(t), np.sin(t)
     return np.array([-c * x - s * y, s * x - c * y, wrap_angle(-t)])
 
 
-def se2_to_matrix(a) -> np.ndarray:
+def se2_to_matrix(a: ArrayLike) -> np.ndarray:
     """3x3 homogeneous matrix of the pose ``(x, y, θ)``."""
     x, y, t = a
     c, s = np.cos(t), np.sin(t)
@@ -55,7 +56,7 @@ def rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def se3(rotation, translation) -> np.ndarray:
+def se3(rotation: ArrayLike, translation: ArrayLike) -> np.ndarray:
     """4x4 homogeneous transform from a 3x3 rotation and a 3-vector translation."""
     T = np.eye(4)
     T[:3, :3] = np.asarray(rotation, dtype=float)
@@ -63,14 +64,14 @@ def se3(rotation, translation) -> np.ndarray:
     return T
 
 
-def se3_inverse(T) -> np.ndarray:
+def se3_inverse(T: ArrayLike) -> np.ndarray:
     """Inverse of a rigid 4x4 transform (uses Rᵀ, not a general matrix inverse)."""
     T = np.asarray(T, dtype=float)
     R, t = T[:3, :3], T[:3, 3]
     return se3(R.T, -R.T @ t)
 
 
-def se3_compose(*transforms) -> np.ndarray:
+def se3_compose(*transforms: ArrayLike) -> np.ndarray:
     """``T_1 T_2 … T_k``; e.g. ``se3_compose(T_rc, T_cm)`` is ``T_rm``."""
     out = np.eye(4)
     for T in transforms:
@@ -78,7 +79,7 @@ def se3_compose(*transforms) -> np.ndarray:
     return out
 
 
-def rodrigues(rvec) -> np.ndarray:
+def rodrigues(rvec: ArrayLike) -> np.ndarray:
     """Rotation matrix of an axis-angle vector (OpenCV's ``rvec`` convention), without needing cv2."""
     r = np.asarray(rvec, dtype=float).reshape(3)
     angle = float(np.linalg.norm(r))
@@ -89,12 +90,12 @@ def rodrigues(rvec) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
 
 
-def se3_from_rvec_tvec(rvec, tvec) -> np.ndarray:
+def se3_from_rvec_tvec(rvec: ArrayLike, tvec: ArrayLike) -> np.ndarray:
     """4x4 transform ``T_cm`` from OpenCV's ``solvePnP`` output (marker frame → camera frame)."""
     return se3(rodrigues(rvec), np.asarray(tvec, dtype=float).reshape(3))
 
 
-def se2_from_se3(T) -> np.ndarray:
+def se2_from_se3(T: ArrayLike) -> np.ndarray:
     """Planar pose ``(x, y, yaw)`` of a 4x4 transform whose z axis is (close to) vertical."""
     T = np.asarray(T, dtype=float)
     return np.array([T[0, 3], T[1, 3], float(np.arctan2(T[1, 0], T[0, 0]))])
@@ -115,14 +116,15 @@ def se2_left_jacobian(a: float) -> np.ndarray:
     return np.array([[s, -c], [c, s]])
 
 
-def se2_exp(xi) -> np.ndarray:
+def se2_exp(xi: ArrayLike) -> np.ndarray:
     """SE(2)'s exponential of the tangent vector ``ξ = (ρ_x, ρ_y, a)``: the pose ``(V(a) ρ, a)``."""
     rho_x, rho_y, a = (float(v) for v in xi)
     s, c = se2_left_jacobian_terms(a)
     return np.array([s * rho_x - c * rho_y, c * rho_x + s * rho_y, wrap_angle(a)])
 
 
-def se2_retract_points(qx, qy, dx, dy, a: float):
+def se2_retract_points(qx: np.ndarray, qy: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+                       a: float) -> tuple[np.ndarray, np.ndarray]:
     """The right-invariant retraction ``exp(ξ) χ̂`` of a set of points rotated together with a heading.
 
     For points ``q`` (arrays ``qx``, ``qy``), an additive correction ``δ_q = (dx, dy)`` and a heading

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.models.geometry import wrap_angle
 
 
-def numerical_jacobian(f, x0, eps: float = 1e-6, angle_outputs=()) -> np.ndarray:
+def numerical_jacobian(f: Callable, x0: ArrayLike, eps: float = 1e-6, angle_outputs: Sequence[int] = ()) -> np.ndarray:
     """Central-difference Jacobian of ``f`` at ``x0``.
 
     ``f`` maps a 1-D float array to a 1-D array (only its value is used). Output components listed in
@@ -28,7 +31,8 @@ def numerical_jacobian(f, x0, eps: float = 1e-6, angle_outputs=()) -> np.ndarray
     return J
 
 
-def jacobian_error(f, J_analytic, x0, eps: float = 1e-6, angle_outputs=()) -> float:
+def jacobian_error(f: Callable, J_analytic: ArrayLike, x0: ArrayLike, eps: float = 1e-6,
+                   angle_outputs: Sequence[int] = ()) -> float:
     """Largest absolute difference between an analytic Jacobian and the central-difference one."""
     J_num = numerical_jacobian(f, x0, eps=eps, angle_outputs=angle_outputs)
     J_analytic = np.asarray(J_analytic, dtype=float)
@@ -37,8 +41,8 @@ def jacobian_error(f, J_analytic, x0, eps: float = 1e-6, angle_outputs=()) -> fl
     return float(np.max(np.abs(J_analytic - J_num)))
 
 
-def assert_jacobian(f, J_analytic, x0, name: str = "Jacobian", tol: float = 1e-6, eps: float = 1e-6,
-                    angle_outputs=()) -> None:
+def assert_jacobian(f: Callable, J_analytic: ArrayLike, x0: ArrayLike, name: str = "Jacobian", tol: float = 1e-6,
+                    eps: float = 1e-6, angle_outputs: Sequence[int] = ()) -> None:
     """Raise ``AssertionError`` naming the worst entry if ``J_analytic`` disagrees with finite differences."""
     J_num = numerical_jacobian(f, x0, eps=eps, angle_outputs=angle_outputs)
     J_analytic = np.asarray(J_analytic, dtype=float)

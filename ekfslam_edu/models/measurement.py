@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.util.validate import finite_array, finite_scalar, nonnegative_scalar
 from ekfslam_edu.models.geometry import wrap_angle
@@ -19,7 +20,7 @@ from ekfslam_edu.models.noise import RangeBearing
 MIN_RANGE = 1e-9
 
 
-def range_bearing(x, y):
+def range_bearing(x: float, y: float) -> tuple[float, float]:
     """A marker at ``(x, y)`` in the robot frame → ``r = √(x²+y²)``, ``φ = atan2(y, x)``.
 
     (Unnumbered in the article, between eq. 8 and eq. 10: the translation of ``T_rm``.)
@@ -32,7 +33,7 @@ def range_bearing(x, y):
     return r, math.atan2(y, x)
 
 
-def observe(pose, landmark):
+def observe(pose: ArrayLike, landmark: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Predicted observation ``ẑ = h(ξ, m)`` (eq. 11-12, 16) and its Jacobian ``H_ν`` (eq. 13).
 
     Returns
@@ -51,7 +52,7 @@ def observe(pose, landmark):
     return observe_unchecked(pose, landmark)
 
 
-def observe_unchecked(pose, landmark):
+def observe_unchecked(pose: ArrayLike, landmark: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """:func:`observe` without the argument checks (the caller guarantees a nonzero range)."""
     x, y, theta = pose
     dx, dy = float(landmark[0] - x), float(landmark[1] - y)
@@ -63,7 +64,7 @@ def observe_unchecked(pose, landmark):
     return z_hat, H_nu
 
 
-def observe_batch(poses, landmarks):
+def observe_batch(poses: ArrayLike, landmarks: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """eq. 11-12 on arrays (no Jacobians): ``poses (..., 3)``, ``landmarks (N, 2)`` → ``r, φ`` of shape ``(..., N)``."""
     poses = np.asarray(poses, dtype=float)[..., None, :]
     landmarks = np.asarray(landmarks, dtype=float)
@@ -95,12 +96,13 @@ def measurement_noise_unchecked(r: float, phi: float, k_r: float, k_phi: float, 
     return RangeBearing(k_r, k_phi, sigma_r_min, sigma_phi_min).cov_unchecked(r, phi)
 
 
-def noise_std_batch(r, phi, k_r: float, k_phi: float, sigma_r_min: float, sigma_phi_min: float):
+def noise_std_batch(r: ArrayLike, phi: ArrayLike, k_r: float, k_phi: float, sigma_r_min: float,
+                    sigma_phi_min: float) -> tuple[np.ndarray, np.ndarray]:
     """eq. 10 with floors on arrays: ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ|φ|, σ_φ,min)`` (φ wrapped)."""
     return RangeBearing(k_r, k_phi, sigma_r_min, sigma_phi_min).std(r, phi)
 
 
-def inverse_observe(pose, r, phi):
+def inverse_observe(pose: ArrayLike, r: float, phi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """New landmark from one observation (eq. 17, 19-20): ``m = g(ξ, z)``, ``G_p = ∂g/∂ξ``, ``G_z = ∂g/∂z``.
 
     ``m = [x + r cos(θ+φ), y + r sin(θ+φ)]``.
@@ -114,7 +116,7 @@ def inverse_observe(pose, r, phi):
     return inverse_observe_unchecked(pose, r, finite_scalar(phi, "phi"))
 
 
-def inverse_observe_unchecked(pose, r: float, phi: float):
+def inverse_observe_unchecked(pose: ArrayLike, r: float, phi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`inverse_observe` without the argument checks."""
     x, y, theta = pose
     c, s = math.cos(theta + phi), math.sin(theta + phi)

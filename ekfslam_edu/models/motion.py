@@ -17,13 +17,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.util.validate import finite_array, finite_scalar, nonnegative_scalar, positive_scalar
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.models.noise import WheelSlip
 
 
-def wheel_displacements(delta_ticks_l, delta_ticks_r, metres_per_tick_l: float, metres_per_tick_r: float):
+def wheel_displacements(delta_ticks_l: ArrayLike, delta_ticks_r: ArrayLike, metres_per_tick_l: float,
+                        metres_per_tick_r: float) -> tuple:
     """Encoder tick increments → wheel displacements in metres: ``Δs_l/r = k_l/r · Δe_l/r`` (eq. 1).
 
     ``metres_per_tick_l/_r`` are the article's ``k_l``, ``k_r`` (2π·wheel radius / ticks per
@@ -43,7 +45,8 @@ def wheel_displacements(delta_ticks_l, delta_ticks_r, metres_per_tick_l: float, 
     return ds_l, ds_r
 
 
-def odometry_step(pose, ds_l, ds_r, wheelbase):
+def odometry_step(pose: ArrayLike, ds_l: float, ds_r: float,
+                  wheelbase: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One odometry step, eq. 1, with its Jacobians eq. 3 and eq. 4.
 
     Parameters
@@ -70,7 +73,8 @@ def odometry_step(pose, ds_l, ds_r, wheelbase):
                           positive_scalar(wheelbase, "wheelbase"))
 
 
-def odometry_step_unchecked(pose, ds_l: float, ds_r: float, b: float):
+def odometry_step_unchecked(pose: ArrayLike, ds_l: float, ds_r: float,
+                            b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`odometry_step` without the argument checks."""
     x, y, theta = pose
     ds = 0.5 * (ds_r + ds_l)
@@ -93,7 +97,7 @@ def odometry_step_unchecked(pose, ds_l: float, ds_r: float, b: float):
     return new_pose, G_xi, G_u
 
 
-def odometry_step_batch(poses, ds_l, ds_r, wheelbase) -> np.ndarray:
+def odometry_step_batch(poses: ArrayLike, ds_l: ArrayLike, ds_r: ArrayLike, wheelbase: float) -> np.ndarray:
     """eq. 1 on arrays (no Jacobians): ``poses (..., 3)``, displacements broadcastable to ``poses[..., 0]``.
 
     The same arithmetic as :func:`odometry_step`, for simulating many robots (or runs) at once.
@@ -126,7 +130,7 @@ def control_covariance_unchecked(ds_l: float, ds_r: float, k: float) -> np.ndarr
     return WheelSlip(k).cov_unchecked(ds_l, ds_r)
 
 
-def dead_reckoning(start_pose, ds_l, ds_r, wheelbase) -> np.ndarray:
+def dead_reckoning(start_pose: ArrayLike, ds_l: ArrayLike, ds_r: ArrayLike, wheelbase: float) -> np.ndarray:
     """Integrate eq. 1 over arrays of wheel displacements; returns the ``(len+1, 3)`` pose history."""
     ds_l = np.asarray(ds_l, dtype=float).reshape(-1)
     ds_r = np.asarray(ds_r, dtype=float).reshape(-1)
@@ -147,7 +151,8 @@ def dead_reckoning(start_pose, ds_l, ds_r, wheelbase) -> np.ndarray:
     return poses
 
 
-def wheel_displacements_between(start_poses, end_poses, wheelbase):
+def wheel_displacements_between(start_poses: ArrayLike, end_poses: ArrayLike,
+                                wheelbase: float) -> tuple[np.ndarray, np.ndarray]:
     """The wheel displacements ``(Δs_l, Δs_r)`` that carry each start pose to its end pose on one circular arc.
 
     ``Δθ`` from the headings, the arc length from the chord ``f`` along the mid heading,

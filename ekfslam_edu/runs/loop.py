@@ -13,13 +13,17 @@ lives below this layer and reads as Table 10.1 over arrays, with no frames, asso
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from ekfslam_edu.association.interface import Association
 from ekfslam_edu.association.rules import KnownAssociation
 from ekfslam_edu.evaluation.association_eval import AssociationLog
 from ekfslam_edu.filter.results import ObservationRefused
+from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.runs.events import FRAME, POSE, PREDICT
 
 
@@ -44,8 +48,8 @@ class Trace:
     seconds: float = 0.0
 
 
-def drive(slam, events, association=None, record_frames: bool = False, record_covariances: bool = False,
-          on_frame=None, bar=None) -> Trace:
+def drive(slam: EKFSLAM, events: Iterable, association: Association | None = None, record_frames: bool = False,
+          record_covariances: bool = False, on_frame: Callable | None = None, bar: Any = None) -> Trace:
     """Drive ``slam`` over ``events``; return the :class:`Trace`.
 
     ``association``: ``None`` updates the landmark of each observation's id; an
@@ -65,7 +69,10 @@ def drive(slam, events, association=None, record_frames: bool = False, record_co
     for ev in events:
         kind = ev[0]
         if kind == PREDICT:
-            slam.predict(ev[1], ev[2])
+            if len(ev) > 3:
+                slam.predict(ev[1], ev[2], ev[3])
+            else:
+                slam.predict(ev[1], ev[2])
         elif kind == FRAME:
             obs, true_ids, t = ev[1], ev[2], ev[3]
             tr.frame_t.append(t)

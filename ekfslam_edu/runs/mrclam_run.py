@@ -19,14 +19,16 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ekfslam_edu.association.interface import Association
 from ekfslam_edu.association.rules import KnownAssociation
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.evaluation import metrics
 from ekfslam_edu.filter.build import make_filter
-from ekfslam_edu.filter.spec import FILTER_KEYS, NOISE_KEYS, FilterSpec
+from ekfslam_edu.filter.spec import FILTER_KEYS, NOISE_KEYS, STRUCTURED_KEYS, FilterSpec
 from ekfslam_edu.models.motion import dead_reckoning
 from ekfslam_edu.runs.events import mrclam_events
 from ekfslam_edu.runs.loop import drive
@@ -44,7 +46,7 @@ UNTUNED_NOISE = {"k": 0.5, "k_r": 0.0, "k_phi": 0.0, "sigma_r_min": 0.15, "sigma
                  "gate_probability": None}
 
 
-def load_noise(path=None, without_ids: bool = False) -> dict:
+def load_noise(path: str | Path | None = None, without_ids: bool = False) -> dict:
     """The recommended filter configuration (noise, gate, calibration, variant) from a ``noise.json``.
 
     ``without_ids``: for id-free association, the residual ``k`` (``consistency.k_residual``, fitted to the
@@ -62,7 +64,9 @@ def load_noise(path=None, without_ids: bool = False) -> dict:
     if not isinstance(rec, dict):
         raise ValueError(f"{path}: missing object 'recommended' with keys {list(NOISE_KEYS)}")
     spec = FilterSpec.from_mapping(rec, f"{path}: recommended").to_mapping()     # the one parser of the filter's keys
-    out = {key: spec[key] for key in (*NOISE_KEYS, "gate_probability")}
+    # k stays (the learner's filter and --untuned read it) even where forward/heading odometry replaces it
+    out = {key: spec[key] if key in spec else float(rec[key]) for key in (*NOISE_KEYS, "gate_probability")}
+    out.update({key: spec[key] for key in STRUCTURED_KEYS if key in spec})    # the structured models, if any
     for key, default in CALIBRATION_DEFAULTS.items():
         v = rec.get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -100,8 +104,8 @@ def _aligned_position_rmse(est, truth) -> float:
     return metrics.position_rmse(metrics.apply_alignment_2d(R, t, est[:, :2]), truth[:, :2])
 
 
-def run_mrclam(robot: mrclam.MrclamRobot, noise: dict | None = None, stream=None, progress: bool = False,
-               association=None) -> RunResult:
+def run_mrclam(robot: mrclam.MrclamRobot, noise: dict | None = None, stream: Any = None, progress: bool = False,
+               association: Association | None = None) -> RunResult:
     """EKF-SLAM over one MR.CLAM robot; returns a :class:`~ekfslam_edu.runs.result.RunResult`.
 
     ``noise``: ``k, k_r, k_phi, sigma_r_min, sigma_phi_min``, ``gate_probability`` (``None``: no gate) and

@@ -12,7 +12,12 @@ built by :func:`ekfslam_edu.filter.build.make_filter`. :mod:`ekfslam_edu.runs.re
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+
+from ekfslam_edu.association.interface import Association
+from ekfslam_edu.datasets.room import Run
 
 from ekfslam_edu.filter.build import make_filter
 from ekfslam_edu.filter.slam import EKFSLAM
@@ -24,9 +29,10 @@ from ekfslam_edu.runs.frames import frame_observations
 from ekfslam_edu.runs.loop import drive
 from ekfslam_edu.runs.replay import sensor_limit
 from ekfslam_edu.runs.result import RunResult
+from ekfslam_edu.vision.aruco import MarkerFrontEnd
 
 
-def room_filter(run, filter_kwargs: dict | None = None) -> EKFSLAM:
+def room_filter(run: Run, filter_kwargs: dict | None = None) -> EKFSLAM:
     """The filter a room run starts with, at the true start pose: ``run.spec`` with the spec's keys of
     ``filter_kwargs`` changed (``filter``, ``bias``, ``gate_probability``, ``k``, …); its other keys
     (``joseph=…``) are the filter's options."""
@@ -44,7 +50,7 @@ def room_filter(run, filter_kwargs: dict | None = None) -> EKFSLAM:
 ROOM_FILTER = {"filter": "invariant", "bias": "estimate", "bias_prior_std": [0.01, 0.0, 0.0, 0.0]}
 
 
-def truth_at(run):
+def truth_at(run: Run) -> Callable[[float], np.ndarray]:
     """The room run's true pose at any time ``t``: ``truth_at(run)(t)`` (linear in position, on the circle
     in heading; the arrays are prepared once, then each call is three interpolations)."""
     enc_t, T = np.asarray(run.encoder_t, dtype=float), np.asarray(run.truth_poses, dtype=float)
@@ -53,8 +59,9 @@ def truth_at(run):
                                wrap_angle(float(np.interp(t, enc_t, heading)))])
 
 
-def run_slam(run, use_frames: bool = True, progress: bool = False, filter_kwargs=None,
-             front_end=None, record_covariances: bool = False, association=None) -> RunResult:
+def run_slam(run: Run, use_frames: bool = True, progress: bool = False, filter_kwargs: dict | None = None,
+             front_end: MarkerFrontEnd | None = None, record_covariances: bool = False,
+             association: Association | None = None) -> RunResult:
     """EKF-SLAM over a whole room run.
 
     ``use_frames``: decode every frame and run the vision front end (default ``MarkerFrontEnd.from_run(run)``

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.association.interface import Association
 from ekfslam_edu.association.jcbb import JCBB
@@ -28,8 +29,9 @@ def replay(slam: EKFSLAM, association: Association, events: Iterable) -> Trace:
     return drive(slam, events, association=association)
 
 
-def evaluate(slam: EKFSLAM, association: Association, events: Iterable, true_markers: dict, truth_poses=None,
-             truth_valid=None, reference: dict | None = None) -> dict:
+def evaluate(slam: EKFSLAM, association: Association, events: Iterable, true_markers: dict,
+             truth_poses: ArrayLike | None = None, truth_valid: ArrayLike | None = None,
+             reference: dict | None = None) -> dict:
     """Replay ``events`` with ``association`` and score it.
 
     :meth:`AssociationLog.summary` (precision, recall, spurious and missed landmarks, landmark RMSE as

@@ -107,9 +107,13 @@ def test_observation_refused_is_exported_at_the_top_level():
     assert ekfslam_edu.ObservationRefused is ObservationRefused
 
 
-@pytest.mark.parametrize("module", ["ekfslam_edu.models.noise", "ekfslam_edu.filter.spec", "ekfslam_edu.filter.build",
-                                    "ekfslam_edu.filter.linearisation", "ekfslam_edu.filter.slam"])
-def test_the_new_public_functions_are_annotated(module):
+@pytest.mark.parametrize("module", [f"ekfslam_edu.{m}" for m in (
+    "models.geometry", "models.motion", "models.measurement", "models.jacobians", "models.noise", "filter.spec",
+    "filter.build", "filter.linearisation", "filter.slam", "filter.state", "filter.bias", "filter.numerics",
+    "runs.pipeline", "runs.loop", "runs.mrclam_run", "runs.replay", "runs.result")])
+def test_public_functions_are_annotated(module):
+    """Every public function and method of these modules annotates its arguments and its result (the
+    textbook oracle stays as the learner reads it; the other noise models and commands are not listed yet)."""
     import importlib
     mod = importlib.import_module(module)
     missing = []
