@@ -12,6 +12,7 @@ from typing import Any
 
 from numpy.typing import ArrayLike
 
+from ekfslam_edu.filter.coloured import ColouredEKFSLAM
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.filter.spec import BIAS_MODES, FILTER_KEYS, NOISE_KEYS, FilterSpec
 
@@ -35,5 +36,10 @@ def make_filter(spec: FilterSpec, pose: ArrayLike, wheelbase: float, pose_cov: A
     if not isinstance(spec, FilterSpec):
         raise TypeError(f"make_filter: spec must be a FilterSpec, got {type(spec).__name__}")
     gate = spec.gate_probability if gate_probability is _UNSET else gate_probability
-    return EKFSLAM.from_models(pose, pose_cov, wheelbase=wheelbase, odometry=spec.odometry, sensor=spec.sensor,
+    odometry = spec.odometry.bound(wheelbase) if hasattr(spec.odometry, "bound") else spec.odometry
+    if spec.coloured is not None or spec.recovery is not None:     # the structured models (filter/coloured.py)
+        return ColouredEKFSLAM.from_models(pose, pose_cov, wheelbase=wheelbase, odometry=odometry, sensor=spec.sensor,
+                                           linearisation=spec.linearisation, bias=spec.bias, gate_probability=gate,
+                                           coloured=spec.coloured, recovery=spec.recovery, **options)
+    return EKFSLAM.from_models(pose, pose_cov, wheelbase=wheelbase, odometry=odometry, sensor=spec.sensor,
                                linearisation=spec.linearisation, bias=spec.bias, gate_probability=gate, **options)

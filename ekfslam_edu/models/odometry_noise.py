@@ -18,7 +18,7 @@ refused ``rejections`` re-observations in a row. The fit is :mod:`ekfslam_edu.ev
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -58,26 +58,38 @@ class ForwardHeading:
     heading_per_m: float
     heading_per_rad: float
     heading_per_rad_in_place: float
-    wheelbase: float
+    wheelbase: float | None = None
 
     def __post_init__(self):
         for key in FORWARD_HEADING_KEYS:
             object.__setattr__(self, key, _nonnegative({key: getattr(self, key)}, key, "ForwardHeading"))
         b = self.wheelbase
-        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0:
-            raise ValueError(f"ForwardHeading: 'wheelbase' must be a finite number > 0, got {b!r}")
-        object.__setattr__(self, "wheelbase", float(b))
+        if b is not None:
+            if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0:
+                raise ValueError(f"ForwardHeading: 'wheelbase' must be a finite number > 0, got {b!r}")
+            object.__setattr__(self, "wheelbase", float(b))
 
     @classmethod
-    def from_mapping(cls, d, wheelbase: float, where: str = "noise") -> ForwardHeading:
+    def from_mapping(cls, d, wheelbase: float | None = None, where: str = "noise") -> ForwardHeading:
+        """The model of a configuration's :data:`FORWARD_HEADING_KEYS`; ``wheelbase`` may be bound later
+        (:meth:`bound`: a spec read from a file knows the noise, the filter knows the robot)."""
         return cls(*(_nonnegative(d, key, where) for key in FORWARD_HEADING_KEYS), wheelbase=wheelbase)
+
+    def bound(self, wheelbase: float) -> ForwardHeading:
+        """This model for a robot of wheelbase ``b`` (the filter's), which turns wheels into ``(Δs, Δθ)``."""
+        return replace(self, wheelbase=wheelbase)
+
+    def _b(self) -> float:
+        if self.wheelbase is None:
+            raise ValueError("ForwardHeading: no wheelbase bound (use .bound(wheelbase) or pass wheelbase=)")
+        return self.wheelbase
 
     def to_mapping(self) -> dict:
         return {key: getattr(self, key) for key in FORWARD_HEADING_KEYS}
 
     def variances(self, ds_l, ds_r):
         """``(σ_s², σ_θ²)`` of wheel steps (scalars or arrays)."""
-        s, th, th_in_place = step_terms(ds_l, ds_r, self.wheelbase)
+        s, th, th_in_place = step_terms(ds_l, ds_r, self._b())
         a, c, d, e = (getattr(self, key) for key in FORWARD_HEADING_KEYS)
         return a * a * s, c * c * s + d * d * th + e * e * th_in_place
 
@@ -87,7 +99,7 @@ class ForwardHeading:
 
     def cov_unchecked(self, ds_l: float, ds_r: float, dt: float | None = None) -> np.ndarray:
         vs, vt = (float(v) for v in self.variances(ds_l, ds_r))
-        h = 0.25 * self.wheelbase * self.wheelbase * vt           # (b/2)² σ_θ²
+        h = 0.25 * self.wheelbase * self.wheelbase * vt           # (b/2)² σ_θ² (variances checked b)
         return np.array([[vs + h, vs - h], [vs - h, vs + h]])
 
     def sample(self, rng: np.random.Generator, ds_l, ds_r, dt=None, size: tuple = ()) -> np.ndarray:
@@ -97,7 +109,7 @@ class ForwardHeading:
         vs, vt = self.variances(*np.broadcast_arrays(np.asarray(ds_l, float), np.asarray(ds_r, float)))
         z = rng.standard_normal(tuple(size) + np.shape(vs) + (2,))
         e_s, e_t = z[..., 0] * np.sqrt(vs), z[..., 1] * np.sqrt(vt)
-        half = 0.5 * self.wheelbase
+        half = 0.5 * self._b()
         return np.stack([e_s - half * e_t, e_s + half * e_t], axis=-1)
 
 

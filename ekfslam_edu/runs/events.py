@@ -3,7 +3,8 @@
 Every source — a recorded room run (from its frames or its observations), an MR.CLAM robot, a run with
 misread ids — becomes the same three kinds of event, which :func:`ekfslam_edu.runs.loop.drive` consumes:
 
-- ``(PREDICT, ds_l, ds_r)``: one odometry interval (wheel displacements in metres, eq. 1);
+- ``(PREDICT, ds_l, ds_r[, dt])``: one odometry interval (wheel displacements in metres, eq. 1; MR.CLAM's
+  also its duration ``dt`` in seconds, for noise models in time);
 - ``(FRAME, observations, true_ids, t)``: the observations ``[(id, r, φ), …]`` of one camera frame (or
   of one MR.CLAM measurement time) at time ``t``, with the ids the truth gives them;
 - ``(POSE, t)``: the pose is recorded here (after each odometry sample and the frames it reached).
@@ -60,7 +61,7 @@ def mrclam_events(stream, subjects=None):
     j, n_obs = 0, obs_step.size
     for i in range(len(t)):
         if i > 0:
-            yield PREDICT, ds_l[i - 1], ds_r[i - 1]
+            yield PREDICT, ds_l[i - 1], ds_r[i - 1], t[i] - t[i - 1]
         if j < n_obs and obs_step[j] == i:
             k = j
             while j < n_obs and obs_step[j] == i:

@@ -52,6 +52,10 @@ def test_mapping_round_trip_and_bad_input():
         ForwardHeading.from_mapping({}, wheelbase=B)
     with pytest.raises(ValueError, match="wheelbase"):
         ForwardHeading(0.1, 0.1, 0.1, 0.1, wheelbase=0.0)
+    unbound = ForwardHeading.from_mapping(MODEL.to_mapping())
+    with pytest.raises(ValueError, match="no wheelbase bound"):
+        unbound.cov(0.1, 0.1)
+    assert unbound.bound(B) == MODEL
     with pytest.raises(ValueError, match="ds_l"):
         MODEL.cov(float("nan"), 0.0)
 
