@@ -37,7 +37,7 @@ REFERENCES: dict[str, tuple[str, ...]] = {
     "observe": (_P + "models.measurement.observe", _P + "models.measurement.observe_unchecked",
                 _P + "models.measurement.observe_batch"),
     "update": (_P + "filter.textbook.TextbookEKFSLAM.update", _P + "filter.slam.EKFSLAM.update",
-               _EX + "ch04_update.update_variant", _EX + "ch04_update._reference"),
+               _EX + "ch04_update.update_variant", _EX + "ch04_update._reference", _EX + "ch06_full_slam._package_update"),
     "inverse_observe": (_P + "models.measurement.inverse_observe", _P + "models.measurement.inverse_observe_unchecked"),
     "augment": (_EX + "ch05_initialization.reference_augment", _EX + "ch05_initialization._reference_augment",
                 _P + "filter.textbook.TextbookEKFSLAM.update", _P + "filter.slam.EKFSLAM.update"),

@@ -1,4 +1,4 @@
-"""Checks for notebook 06 (the whole EKF-SLAM loop on a recorded run).
+"""Checks for notebook 06 (the whole EKF-SLAM loop on a recorded run), and the learner's own filter.
 
 Two exercises:
 
@@ -8,10 +8,15 @@ Two exercises:
   run (frames at encoder times, between them, two in one encoder interval, frames that see nothing);
 - ``landmark_rmse(estimated, truth) -> float``: the map error, landmarks matched by marker id,
   compared with :func:`ekfslam_edu.evaluation.metrics.position_rmse`.
+
+:func:`own_filter` builds a filter class from the learner's pieces of chapters 01-05 that pass their checks
+(:data:`PIECE_CHECKS`, :func:`recheck`), the package's piece for each of the others, and says whose each is.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 from types import SimpleNamespace
 
 import numpy as np
@@ -19,8 +24,13 @@ import numpy as np
 from ekfslam_edu.evaluation import metrics
 from ekfslam_edu.models import motion
 from ekfslam_edu.runs import pipeline
-from ekfslam_edu.exercises import call, compare, exercise, ExerciseFailed, hint_ladder, passed, print_mistakes, unpack
+from ekfslam_edu.exercises import (call, compare, exercise, ExerciseFailed, hint_ladder, passed, print_mistakes, solved,
+                                   unpack)
+from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch03_aruco, ch04_update, ch05_initialization
+from ekfslam_edu.filter import textbook
 from ekfslam_edu.filter.slam import EKFSLAM
+from ekfslam_edu.models import measurement
+from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.evaluation.accuracy import true_observation
 from ekfslam_edu.vision.camera import Observation
 
@@ -270,3 +280,93 @@ MISTAKES = {"a strict < in the synchronisation": _strict_loop,
 def show_mistakes(*names: str) -> None:
     """Print what :func:`check_slam_loop` says about the usual slips (``names``: keys of :data:`MISTAKES`)."""
     print_mistakes(MISTAKES, names, check=check_slam_loop)
+
+
+# ------------------------------------------------------------------ the learner's own filter, from 01-05
+#: the chapter checks of the filter's pieces, by dotted name (chapter 13 checks them again the same way)
+PIECE_CHECKS = {"ch01_motion.check_odometry_step": ch01_motion.check_odometry_step,
+                "ch02_prediction.check_predict_covariance": ch02_prediction.check_predict_covariance,
+                "ch03_aruco.check_measurement_noise": ch03_aruco.check_measurement_noise,
+                "ch04_update.check_observe": ch04_update.check_observe, "ch04_update.check_update": ch04_update.check_update,
+                "ch05_initialization.check_inverse_observe": ch05_initialization.check_inverse_observe,
+                "ch05_initialization.check_augment": ch05_initialization.check_augment}
+
+
+def recheck(g, check: str) -> tuple[str | None, bool]:
+    """Run the chapter check of a piece quietly: ``(None, False)`` if it passes, else ``(why, failed)`` — the
+    check's own message when it fails, or that it is still a stub."""
+    if solved(g):
+        return None, False
+    fn = PIECE_CHECKS.get(check)
+    if fn is None:
+        return "it has not passed that check in this session yet (run the cells above)", False
+    with contextlib.redirect_stdout(io.StringIO()):
+        try:
+            ok = fn(g)
+        except ExerciseFailed as exc:
+            return f"it fails that check: {exc}", True
+    return (None, False) if ok else ("it has not passed that check: it is still a stub (raises NotImplementedError)",
+                                     False)
+
+
+def _package_update(mean, cov, index, z, Q):
+    """The package's update piece (eq. 14-15): the literal filter of Table 10.1 on the given state."""
+    f = textbook.TextbookEKFSLAM.from_state(mean, cov, range((mean.size - 3) // 2), wheelbase=0.3, k=0.0,
+                                            k_r=0.0, k_phi=0.0)
+    f.update((index - 3) // 2, float(z[0]), float(z[1]), Q=Q)
+    return f.mean, f.cov
+
+
+#: (the notebook's name for the piece, its check, the package's piece used while the learner's does not pass)
+OWN_PIECES = (("my_odometry_step", "ch01_motion.check_odometry_step", motion.odometry_step),
+              ("my_predict_covariance", "ch02_prediction.check_predict_covariance",
+               ch02_prediction.full_matrix_prediction),
+              ("my_measurement_noise", "ch03_aruco.check_measurement_noise", measurement.measurement_noise),
+              ("my_update", "ch04_update.check_update", _package_update),
+              ("my_augment", "ch05_initialization.check_augment", ch05_initialization.reference_augment))
+
+
+class _Own:
+    """EKF-SLAM made of five pieces (``pieces``: name → function): the face of :class:`EKFSLAM` the loop reads."""
+
+    pieces: dict = {}
+
+    def __init__(self, pose, wheelbase, k, k_r, k_phi, sigma_r_min=0.0, sigma_phi_min=0.0):
+        self.mu, self.P, self.ids = np.array(pose, dtype=float), np.zeros((3, 3)), []
+        self.b, self.k, self.noise = wheelbase, k, (k_r, k_phi, sigma_r_min, sigma_phi_min)
+
+    def predict(self, ds_l, ds_r):
+        pose, G_xi, G_u = self.pieces["my_odometry_step"](self.mu[:3].copy(), ds_l, ds_r, self.b)
+        sigma_u = motion.control_covariance(ds_l, ds_r, self.k)
+        self.P = np.asarray(self.pieces["my_predict_covariance"](self.P.copy(), G_xi, G_u, sigma_u), dtype=float)
+        self.mu = np.concatenate([np.asarray(pose, dtype=float), self.mu[3:]])
+
+    def update(self, marker_id, r, phi):
+        z = np.array([r, wrap_angle(phi)])
+        Q = np.asarray(self.pieces["my_measurement_noise"](r, z[1], *self.noise), dtype=float)
+        if marker_id in self.ids:
+            out = self.pieces["my_update"](self.mu.copy(), self.P.copy(), 3 + 2 * self.ids.index(marker_id), z, Q)
+        else:
+            out = self.pieces["my_augment"](self.mu.copy(), self.P.copy(), r, z[1], Q)
+            self.ids.append(marker_id)
+        self.mu, self.P = (np.asarray(a, dtype=float) for a in out)
+
+    mean = property(lambda self: self.mu.copy())
+    cov = property(lambda self: self.P.copy())
+    pose = property(lambda self: self.mu[:3].copy())
+    pose_cov = property(lambda self: self.P[:3, :3].copy())
+    landmark_ids = property(lambda self: list(self.ids))
+    landmarks = property(lambda self: {m: self.mu[3 + 2 * j:5 + 2 * j].copy() for j, m in enumerate(self.ids)})
+
+
+def own_filter(namespace: dict):
+    """``(cls, whose)``: a filter class made of the learner's pieces in ``namespace`` (a notebook's ``globals()``)
+    that pass their chapter checks, and the package's piece for each of the others; ``whose`` says, per piece,
+    ``"yours"`` or why it is still the package's."""
+    chosen, whose = {}, {}
+    for name, check, package_piece in OWN_PIECES:
+        g = namespace.get(name)
+        why = f"not defined in this notebook ({name})" if not callable(g) else recheck(g, check)[0]
+        chosen[name] = package_piece if why else g
+        whose[name] = "yours" if not why else f"the package's — {why}"
+    return type("YourEKFSLAM", (_Own,), {"pieces": chosen}), whose

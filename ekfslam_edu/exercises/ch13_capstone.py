@@ -15,15 +15,13 @@ step, given the right inputs, gives the package's result (then the slip is in th
 
 from __future__ import annotations
 
-import contextlib
-import io
 import types
 
 import numpy as np
 
 from ekfslam_edu.course import capstone
 from ekfslam_edu.course.capstone_diagnosis import diagnose
-from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch03_aruco, ch04_update, ch05_initialization
+from ekfslam_edu.exercises.ch06_full_slam import recheck
 from ekfslam_edu.exercises import (ExerciseFailed, NotSolved, ReferenceGiven, call, exercise, hint_ladder, passed, print_mistakes,
                                    solved)
 from ekfslam_edu.filter.slam import EKFSLAM
@@ -39,13 +37,6 @@ PIECES = (("inverse_observe", "ch05_initialization.check_inverse_observe"),
           ("observe", "ch04_update.check_observe"),
           ("update", "ch04_update.check_update"),
           ("augment", "ch05_initialization.check_augment"))
-#: the chapter checks by the dotted name PIECES gives them (a piece that has not passed is checked again)
-CHECKS = {"ch01_motion.check_odometry_step": ch01_motion.check_odometry_step,
-          "ch02_prediction.check_predict_covariance": ch02_prediction.check_predict_covariance,
-          "ch03_aruco.check_measurement_noise": ch03_aruco.check_measurement_noise,
-          "ch04_update.check_observe": ch04_update.check_observe, "ch04_update.check_update": ch04_update.check_update,
-          "ch05_initialization.check_inverse_observe": ch05_initialization.check_inverse_observe,
-          "ch05_initialization.check_augment": ch05_initialization.check_augment}
 FACE = ("predict", "update", "mean", "cov", "pose", "pose_cov", "landmark_ids", "landmarks")
 
 
@@ -90,28 +81,13 @@ def pieces(cls) -> dict[str, tuple[object, str]]:
     return found
 
 
-def _recheck(g, check: str) -> tuple[str | None, bool]:
-    """Run the chapter check of a piece that has not passed yet, quietly: ``(None, False)`` if it passes now,
-    else ``(why, failed)`` — the check's own message when it fails, or that it is still a stub."""
-    fn = CHECKS.get(check)
-    if fn is None:
-        return "it has not passed that check in this session yet (run the cells above)", False
-    with contextlib.redirect_stdout(io.StringIO()):
-        try:
-            ok = fn(g)
-        except ExerciseFailed as exc:
-            return f"it fails that check: {exc}", True
-    return (None, False) if ok else ("it has not passed that check: it is still a stub (raises NotImplementedError)",
-                                     False)
-
-
 def _late(cls, found=None) -> list[tuple[str, str, bool]]:
     """``[(piece, why, failed)]`` for the pieces ``cls`` calls that do not pass their chapter check."""
     found = pieces(cls) if found is None else found
     late = []
     for n, (g, check) in sorted(found.items()):
         if not solved(g):
-            why, failed = _recheck(g, check)
+            why, failed = recheck(g, check)
             if why:
                 late.append((f"{n} ({check})", why, failed))
     return late
