@@ -203,6 +203,7 @@ def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Pa
                                    [e["function"]], limits)
     endpoint = wire.Endpoint(rfd, wfd, trusted=True)
     endpoint.deadline = time.monotonic() + timeout
+    timed_out = False
     try:
         message = endpoint.receive()
         if "ready" not in message:
@@ -216,13 +217,14 @@ def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Pa
         with hidden_cases(spec.get("seed")):
             return check_one(got, e["module"], e["check"], endpoint, timeout)
     except wire.WireTimeout:
+        timed_out = True
         return "timeout", f"the notebook did not define {e['function']} within {timeout:g} s"
     except wire.WireError as exc:
         return "error", f"the notebook could not be run: {exc}"
     finally:
-        sandbox.stop(proc)
         for fd in (rfd, wfd):
-            os.close(fd)
+            os.close(fd)                                # an idle worker ends on its own when the wire closes
+        sandbox.stop(proc, grace=0.0 if timed_out or endpoint.timed_out else 2.0)
 
 
 def grade_learner(spec: dict) -> list[dict]:

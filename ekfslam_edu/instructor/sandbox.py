@@ -208,8 +208,14 @@ def _others_can_run(path: Path) -> bool:
     return all(os.stat(p).st_mode & 0o001 for p in [path, *path.parents])
 
 
-def stop(proc) -> None:
-    """Kill the worker's whole process group (and with pid 1, its namespace); reap it."""
+def stop(proc, grace: float = 0.0) -> None:
+    """End the worker: with ``grace``, first let it exit on its own (the wire closed: its CPU time is then
+    counted), then kill its whole process group (and with pid 1, its namespace); reap it."""
+    if grace:
+        try:
+            proc.wait(grace)
+        except subprocess.TimeoutExpired:
+            pass
     for target in (lambda: os.killpg(proc.pid, signal.SIGKILL), lambda: proc.kill()):
         try:
             target()

@@ -33,6 +33,9 @@ README_NOTE = ("> **Student edition.** The exercises in `notebooks/` are yours t
 #: answers (a test file in which the leak check finds an answer line is left out as well, and said so)
 INSTRUCTOR_ONLY = ("tests/instructor", "tests/exercises/test_capstone.py", "tests/exercises/test_ch09_honesty.py",
                    "tests/exercises/test_exercises_core.py", "tests/association/test_association.py")
+#: in the student repository's .gitattributes: git merges notebooks with nbdime's driver where it is configured
+#: (``nbdime config-git --enable``; binder/start does it in the learners' image), the text merge elsewhere
+MERGE_ATTRIBUTE = "*.ipynb merge=jupyternotebook diff=jupyternotebook"
 #: commits are made with this identity when git has none configured
 IDENTITY = ("-c", "user.name=ekfslam-edu student edition", "-c", "user.email=student-edition@ekfslam-edu.invalid")
 
@@ -120,6 +123,10 @@ def _studentize(tree: Path, release=()) -> dict[str, int]:
         released = path.name.startswith(tuple(f"{ch}_" for ch in release))
         nb, counts[name] = student_edition.student_notebook(student_edition.read_notebook(path), name, released)
         path.write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    attributes = tree / ".gitattributes"
+    lines = attributes.read_text(encoding="utf-8").splitlines() if attributes.is_file() else []
+    if MERGE_ATTRIBUTE not in lines:                        # notebooks merged by nbdime once it is configured
+        attributes.write_text("\n".join([*lines, MERGE_ATTRIBUTE]) + "\n", encoding="utf-8")
     readme = tree / "README.md"
     if readme.is_file():
         text = readme.read_text(encoding="utf-8")

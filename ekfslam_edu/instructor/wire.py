@@ -88,7 +88,7 @@ def _symbolic(value, encode):
     if not isinstance(value, sympy.Basic):
         return None
     if isinstance(value, sympy.Symbol):
-        return {"$sy": ["Symbol", value.name]}
+        return {"$sy": ["Symbol", value.name, {k: bool(v) for k, v in value.assumptions0.items() if v is not None}]}
     if isinstance(value, sympy.Integer):
         return {"$sy": ["Integer", int(value)]}
     if isinstance(value, sympy.Rational):
@@ -114,8 +114,10 @@ def _from_symbolic(tag, body, decode):
     name, *args = body if body else ("",)
     if name not in SYMPY:
         raise WireError(f"a symbolic expression with {str(name)[:40]!r}, which the grader does not rebuild")
-    if name == "Symbol" and len(args) == 1 and isinstance(args[0], str):
-        return sympy.Symbol(args[0][:100])
+    if name == "Symbol" and len(args) == 2 and isinstance(args[0], str) and isinstance(args[1], dict) \
+            and all(isinstance(k, str) and re.fullmatch(r"[a-z_]{1,30}", k) and isinstance(v, bool)
+                    for k, v in args[1].items()):
+        return sympy.Symbol(args[0][:100], **args[1])
     if name == "Integer" and len(args) == 1 and isinstance(args[0], int):
         return sympy.Integer(args[0])
     if name == "Rational" and len(args) == 2 and all(isinstance(a, int) for a in args) and args[1]:
@@ -144,6 +146,7 @@ class Endpoint:
         self.buffer = b""
         self.objects: dict[int, object] = {}
         self.deadline: float | None = None
+        self.timed_out = False
 
     # ------------------------------------------------------------------ values
     def encode(self, value, depth=0):
@@ -231,6 +234,7 @@ class Endpoint:
             if self.deadline is not None:
                 left = self.deadline - time.monotonic()
                 if left <= 0 or not select.select([self.rfd], [], [], left)[0]:
+                    self.timed_out = True
                     raise WireTimeout()
             chunk = os.read(self.rfd, 1 << 20)
             if not chunk:
