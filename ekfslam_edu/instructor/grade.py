@@ -30,7 +30,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from ekfslam_edu.instructor import gradebook, gradescope, grade_notebook, sandbox, student_edition
+from ekfslam_edu.instructor import benchmark, gradebook, gradescope, grade_notebook, sandbox, student_edition
 from ekfslam_edu.util import atomic, cli as _cli
 
 COLUMNS = ("learner", "notebook", "exercise", "status", "detail")
@@ -187,6 +187,9 @@ def cli(argv) -> int:
                             help="the hidden cases' seed (default: drawn at random and printed)")
         parser.add_argument("--notebooks", default=str(student_edition.NOTEBOOKS),
                             help="the instructor notebooks the exercises are read from (default: the checkout's)")
+        parser.add_argument("--benchmark", action="store_true",
+                            help="instead of grading a class, grade this checkout's solved and student editions once "
+                                 "each and print the CPU per learner and a 40-learner class's time against the targets")
         parser.add_argument("--roster", default=None, help="CSV with columns folder,id: the LMS id of each learner folder")
         parser.add_argument("--gradebook", default=None,
                             help="also write the wide CSV an LMS imports: id, folder, points per notebook, total")
@@ -205,6 +208,13 @@ def cli(argv) -> int:
                              "pip install -r requirements-test.txt)")
         if args.gradescope_bundle is not None:
             return _bundle(args)
+        if args.benchmark:
+            if args.dirs or args.out:
+                raise ValueError("--benchmark: grades this checkout's own editions; give no DIR and no --out with it")
+            seed = 2024 if args.seed is None else args.seed
+            benchmark.run(grade_class, course_exercises(args.notebooks), jobs=args.jobs, timeout=args.timeout,
+                          seed=seed, isolation=args.isolation)
+            return 0
         if args.out is None:
             raise ValueError("--out: required (the CSV to write)")
         if not args.dirs:
