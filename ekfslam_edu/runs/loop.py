@@ -3,7 +3,8 @@
 Every run — the room from frames or observations, an MR.CLAM robot, an association replay, a run with
 misread ids — goes through :func:`drive`: ``PREDICT`` calls ``slam.predict`` (eq. 5-8), ``FRAME`` hands
 the frame's observations to the filter (known ids: ``slam.update`` each, eq. 14-20) or to an associator
-(which decides, updates and is scored against the true ids), and ``POSE`` records the pose. An
+(which decides and updates; its decisions are recorded with the true ids and scored after the run,
+:func:`ekfslam_edu.runs.replay.score_association`), and ``POSE`` records the pose. An
 observation the filter refuses for a reason in the data (:class:`~ekfslam_edu.filter.results.ObservationRefused`:
 a range ≤ 0, an unusable bearing, a new landmark too close) is dropped and counted in ``trace.dropped``.
 Chapter 07's Monte Carlo keeps its own model-only loop (:mod:`ekfslam_edu.evaluation.monte_carlo`): it
@@ -21,7 +22,6 @@ import numpy as np
 
 from ekfslam_edu.association.interface import Association
 from ekfslam_edu.association.rules import KnownAssociation
-from ekfslam_edu.evaluation.association_eval import AssociationLog
 from ekfslam_edu.filter.results import ObservationRefused
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.runs.events import FRAME, POSE, PREDICT
@@ -42,8 +42,9 @@ class Trace:
     frame_covs: list = field(default_factory=list)           # state covariance after each frame (record_covariances)
     frame_cost: list = field(default_factory=list)           # (observations, JCBB hypotheses or 0, seconds) per frame
     frame_observations: list = field(default_factory=list)   # (t, observations, true_ids) per frame (with an associator)
+    frame_decisions: list = field(default_factory=list)      # (outcomes, true_ids, ids mapped before) per such frame
     association: object = None
-    association_log: AssociationLog | None = None
+    association_log: Any = None                 # the decisions scored after the run (replay.score_association)
     dropped: dict = field(default_factory=dict)              # observations the filter refused, by reason
     seconds: float = 0.0
 
@@ -53,19 +54,18 @@ def drive(slam: EKFSLAM, events: Iterable, association: Association | None = Non
     """Drive ``slam`` over ``events``; return the :class:`Trace`.
 
     ``association``: ``None`` updates the landmark of each observation's id; an
-    :class:`~ekfslam_edu.association.rules.Association` decides per frame and is scored against the true
-    ids (``trace.association_log``), and at the end its still-provisional landmarks leave the map.
+    :class:`~ekfslam_edu.association.rules.Association` decides per frame (its decisions and the true ids
+    are kept in ``trace.frame_decisions``, for scoring after the run), and at the end its still-provisional
+    landmarks leave the map.
     ``on_frame(observations, true_ids, outcomes)`` sees every frame's decisions (with an associator).
     ``bar``: a tqdm bar advanced once per recorded pose.
     """
     t_start = time.perf_counter()
-    log = None
     if association is not None:
         association.reset()
-        log = AssociationLog()
     pose_t, poses, covs, updates = [], [], [], []
     tr = Trace(slam=slam, pose_t=np.empty(0), poses=np.empty((0, 3)), pose_covs=np.empty((0, 3, 3)),
-               association=association, association_log=log)
+               association=association)
     for ev in events:
         kind = ev[0]
         if kind == PREDICT:
@@ -99,7 +99,7 @@ def drive(slam: EKFSLAM, events: Iterable, association: Association | None = Non
                 if obs:
                     tr.frame_cost.append((len(obs), getattr(association, "last_nodes", 0),
                                           time.perf_counter() - t0))
-                log.record(slam, outcomes, true_ids, before)
+                tr.frame_decisions.append((outcomes, true_ids, before))
                 updates.extend((t, o.result) for o in outcomes if o.result is not None)
                 if on_frame is not None:
                     on_frame(obs, true_ids, outcomes)

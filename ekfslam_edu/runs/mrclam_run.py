@@ -32,7 +32,7 @@ from ekfslam_edu.filter.spec import FILTER_KEYS, NOISE_KEYS, STRUCTURED_KEYS, Fi
 from ekfslam_edu.models.motion import dead_reckoning
 from ekfslam_edu.runs.events import mrclam_events
 from ekfslam_edu.runs.loop import drive
-from ekfslam_edu.runs.replay import sensor_limit
+from ekfslam_edu.runs.replay import score_association, sensor_limit
 from ekfslam_edu.runs.result import RunResult
 
 __all__ = ["NOISE_KEYS", "CALIBRATION_DEFAULTS", "UNTUNED_NOISE", "load_noise", "calibrate", "run_mrclam"]
@@ -147,5 +147,5 @@ def run_mrclam(robot: mrclam.MrclamRobot, noise: dict | None = None, stream: Any
                      t=t, poses=trace.poses, pose_covs=trace.pose_covs, dead_reckoning=dr, truth=truth,
                      truth_ok=ok, true_landmarks=robot.landmarks, slam=slam, updates=trace.updates,
                      frame_t=np.asarray(trace.frame_t, dtype=float), refused=trace.dropped, seconds=trace.seconds,
-                     association=association, association_log=trace.association_log, sensor_scores=sensor,
+                     association=association, association_log=score_association(trace), sensor_scores=sensor,
                      extra={"head": head, "tail": tail}, robot=robot, stream=stream, noise=noise)

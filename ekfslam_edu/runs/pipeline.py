@@ -27,7 +27,7 @@ from ekfslam_edu.models.motion import dead_reckoning
 from ekfslam_edu.runs.events import room_events
 from ekfslam_edu.runs.frames import frame_observations
 from ekfslam_edu.runs.loop import drive
-from ekfslam_edu.runs.replay import sensor_limit
+from ekfslam_edu.runs.replay import score_association, sensor_limit
 from ekfslam_edu.runs.result import RunResult
 from ekfslam_edu.vision.aruco import MarkerFrontEnd
 
@@ -103,4 +103,4 @@ def run_slam(run: Run, use_frames: bool = True, progress: bool = False, filter_k
                      updates=trace.updates, frame_t=np.asarray(run.frame_t, dtype=float),
                      frame_means=trace.frame_means, frame_landmark_ids=trace.frame_landmark_ids,
                      frame_covs=trace.frame_covs, refused=trace.dropped, seconds=trace.seconds, association=association,
-                     association_log=trace.association_log, sensor_scores=sensor, noise=dict(run.noise))
+                     association_log=score_association(trace), sensor_scores=sensor, noise=dict(run.noise))

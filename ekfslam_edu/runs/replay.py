@@ -1,7 +1,7 @@
 """Association replayed over a run and scored against the truth: what chapters 10-11 and ``bench`` measure.
 
 :func:`replay` drives a filter with an associator over a run's events (:func:`ekfslam_edu.runs.loop.drive`)
-and keeps the score; :func:`sensor_limit` scores the same rule given the true pose and map (the sensor's
+and scores its decisions after the run (:func:`score_association`); :func:`sensor_limit` scores the same rule given the true pose and map (the sensor's
 share of the errors); :func:`evaluate` adds the map and trajectory against the truth (as estimated and
 after the rigid alignment of the map) and, given known association's result on the same run, the ratios.
 """
@@ -17,7 +17,7 @@ from ekfslam_edu.association.interface import Association
 from ekfslam_edu.association.jcbb import JCBB
 from ekfslam_edu.association.rules import KnownAssociation
 from ekfslam_edu.evaluation import metrics
-from ekfslam_edu.evaluation.association_eval import sensor_scores
+from ekfslam_edu.evaluation.association_eval import AssociationLog, sensor_scores
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.runs.loop import Trace, drive
 
@@ -26,7 +26,20 @@ def replay(slam: EKFSLAM, association: Association, events: Iterable) -> Trace:
     """Run ``slam`` with ``association`` over ``events`` (:mod:`ekfslam_edu.runs.events`), scoring every
     frame against the true ids: the loop's :class:`~ekfslam_edu.runs.loop.Trace` (``slam``, ``poses``,
     ``association_log``, ``frame_cost``)."""
-    return drive(slam, events, association=association)
+    trace = drive(slam, events, association=association)
+    trace.association_log = score_association(trace)
+    return trace
+
+
+def score_association(trace: Trace) -> AssociationLog | None:
+    """The associator's decisions of ``trace`` scored against the true ids, after the run (``None``
+    without an associator): :class:`~ekfslam_edu.evaluation.association_eval.AssociationLog`."""
+    if trace.association is None:
+        return None
+    log = AssociationLog()
+    for outcomes, true_ids, mapped_before in trace.frame_decisions:
+        log.record(trace.slam, outcomes, true_ids, mapped_before)
+    return log
 
 
 def evaluate(slam: EKFSLAM, association: Association, events: Iterable, true_markers: dict,
