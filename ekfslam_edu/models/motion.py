@@ -28,8 +28,9 @@ def wheel_displacements(delta_ticks_l: ArrayLike, delta_ticks_r: ArrayLike, metr
                         metres_per_tick_r: float) -> tuple:
     """Encoder tick increments → wheel displacements in metres: ``Δs_l/r = k_l/r · Δe_l/r`` (eq. 1).
 
-    ``metres_per_tick_l/_r`` are the article's ``k_l``, ``k_r`` (2π·wheel radius / ticks per
-    revolution). Works on scalars or arrays of increments; returns ``(ds_l, ds_r)``.
+    ``metres_per_tick_l/_r`` (2π·wheel radius / ticks per revolution) are what the article writes
+    ``k_l``, ``k_r``; the package calls them by their unit, since ``k_r`` is eq. 10's range coefficient.
+    Works on scalars or arrays of increments; returns ``(ds_l, ds_r)``.
     """
     k_l = positive_scalar(metres_per_tick_l, "metres_per_tick_l")
     k_r = positive_scalar(metres_per_tick_r, "metres_per_tick_r")
