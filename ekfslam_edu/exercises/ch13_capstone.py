@@ -74,7 +74,7 @@ def pieces(cls) -> dict[str, tuple[object, str]]:
         codes.extend((c, scope) for c in code.co_consts if isinstance(c, types.CodeType))
         for n in (*code.co_names, *code.co_freevars):
             g = scope.get(n)
-            if isinstance(g, types.FunctionType) and not g.__module__.startswith("ekfslam_edu"):
+            if isinstance(g, types.FunctionType) and not (g.__module__ or "").startswith("ekfslam_edu"):
                 codes.append((g.__code__, _scope(g)))
                 if _role(n):
                     found.setdefault(n, (g, _role(n)))
