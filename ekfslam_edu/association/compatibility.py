@@ -60,11 +60,16 @@ class MapPrediction:
     @classmethod
     def of(cls, slam) -> MapPrediction:
         ids = slam.landmark_ids
+        rows = getattr(slam, "observation_rows", None)   # a filter with more to its observation model (its errors)
+        model = [rows(mid) for mid in ids] if rows is not None else None
         mu, P = slam.mean, slam.cov
         N = len(ids)
         H = np.zeros((2 * N, mu.size))
         z_hat = np.empty((N, 2))
         for j, mid in enumerate(ids):
+            if model is not None:
+                z_hat[j], H[2 * j:2 * j + 2] = model[j]
+                continue
             i = slam.index(mid)
             z_hat[j], H_nu = observe_unchecked(mu[:3], mu[i:i + 2])     # eq. 12, 16 and eq. 13
             H[2 * j:2 * j + 2, :3] = H_nu[:, :3]                         # F_j (eq. 14): the robot block ...

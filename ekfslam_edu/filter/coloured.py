@@ -101,6 +101,18 @@ class ColouredEKFSLAM(EKFSLAM):
         H2[0, -2] = H2[1, -1] = 1.0
         return z_hat + self._mu[j:j + 2], H2, list(cols) + [j, j + 1]
 
+    def observation_rows(self, marker_id: int):
+        """``(ẑ, H)`` of ``marker_id`` with its error brought forward to now: ``H`` the full ``2 x n`` rows
+        (what joint compatibility stacks, :class:`~ekfslam_edu.association.compatibility.MapPrediction`)."""
+        i = self.index(marker_id)
+        if self._has_error(int(marker_id)):
+            self._bring_forward(int(marker_id))
+        z_hat, H_nu = measurement.observe(self._mu[:3], self._mu[i:i + 2])
+        z_hat, H, cols = self._observation(int(marker_id), i, z_hat, H_nu)
+        rows = np.zeros((2, self._n))
+        rows[:, cols] = H
+        return z_hat, rows
+
     def predicted_observation(self, marker_id: int, Q=None):
         if self._has_error(int(marker_id)):
             self._bring_forward(int(marker_id))

@@ -128,3 +128,14 @@ def test_spec_builds_it_and_round_trips():
         FilterSpec.from_mapping({k: v for k, v in d.items() if k != "recovery_sigma_theta"}, "noise.json")
     with pytest.raises(ValueError, match="noise.json: missing key 'coloured_bearing_tau_s'"):
         FilterSpec.from_mapping({k: v for k, v in d.items() if k != "coloured_bearing_tau_s"}, "noise.json")
+
+
+def test_joint_compatibility_sees_the_errors():
+    from ekfslam_edu.association.compatibility import MapPrediction
+    slam = drive(build(coloured=COLOURED), steps=20)
+    slam.predict(0.0, 0.0, 3.0)
+    pred = MapPrediction.of(slam)
+    for j, mid in enumerate(pred.ids):
+        z_hat, S = slam.predicted_observation(mid)
+        np.testing.assert_allclose(pred.z_hat[j], z_hat)
+        np.testing.assert_allclose(pred.HPH[2 * j:2 * j + 2, 2 * j:2 * j + 2] + slam.noise(*z_hat), S, rtol=1e-9)
