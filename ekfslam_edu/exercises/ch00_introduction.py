@@ -177,6 +177,9 @@ def check_kf_1d_step(func) -> None:
             (np.array([xp + K * (z - xp), (1 - K) * P, K]),
              "the variance update is (1 − K) P⁻: shrink the predicted variance P + q, not the old P"),
             (np.array([xp + K * (z - xp), K * Pp, K]), "the new variance is (1 − K) P⁻, not K P⁻"),
+            (np.array([xp + K * (z - xp), (1 - K) * Pp, K_no_q]),
+             "the K you returned is P/(P + r), from the old P: the gain used (and returned) is P⁻/(P⁻ + r), P⁻ = P + q"),
+            (np.array([xp + K * (z - xp), Pp - K, K]), "the new variance is (1 − K) P⁻ = P⁻ − K P⁻, not P⁻ − K"),
             (np.array([x + K * (z - x), (1 - K) * Pp, K]), "predict first: the mean moves by u before the update"),
         ], atol=1e-12)
     passed(f"kf_1d_step: prediction, gain and update on {len(cases)} seeded steps")

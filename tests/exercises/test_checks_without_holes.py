@@ -5,7 +5,8 @@ import numpy as np
 import sympy as sp
 
 from checking import fails
-from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization, ch05_symbolic
+from ekfslam_edu.exercises import (ch00_introduction, ch01_motion, ch02_prediction, ch04_update, ch05_initialization,
+                                   ch05_symbolic)
 from ekfslam_edu.filter import textbook
 from ekfslam_edu.models import measurement, motion
 
@@ -109,3 +110,10 @@ def test_the_symbolic_exercise_refuses_numbers_typed_in_and_foreign_symbols():
     fails(ch05_symbolic.check_symbolic_jacobians, typed_in, "hold plain numbers")
     fails(ch05_symbolic.check_symbolic_jacobians, own_symbols, "symbols other than the five", "t")
     fails(ch05_symbolic.check_symbolic_jacobians, numpy_arrays, "must be a SymPy Matrix")
+
+
+def test_kalman_1d_slips_that_got_only_a_difference_are_named():
+    def gain_from_old_P(x, P, u, z, q, r):
+        x_new, P_new, _ = ch00_introduction.kalman_1d(np.array([u]), np.array([z]), q, r, x0=x, P0=P)
+        return float(x_new[0]), float(P_new[0]), P / (P + r)
+    fails(ch00_introduction.check_kf_1d_step, gain_from_old_P, "from the old P")
