@@ -9,8 +9,8 @@
    (:mod:`ekfslam_edu.evaluation.odometry_fit`, windows of ``window`` seconds);
 3. :class:`~ekfslam_edu.models.coloured_noise.ColouredRangeBearing` on the correlation of each landmark's
    errors over time, all robots pooled (:mod:`ekfslam_edu.evaluation.measurement_correlation`);
-4. the gate-recovery rule :data:`RECOVERY` (fixed, not fitted: after three refused re-observations in a row,
-   widen the pose by 0.2 m and 10°).
+4. the gate-recovery rule :data:`RECOVERY` (fixed, not fitted: after ten refused re-observations in a row,
+   of at least three landmarks, widen the pose by 0.2 m and 10°; on Dataset 6 it fires once in five robots).
 
 :func:`leave_one_robot_out` fits on all robots but one and returns each held-out robot's fit, so a caller
 can run the filter on robots it was not fitted on (docs/mrclam_noise_fit.md).
@@ -29,7 +29,7 @@ from ekfslam_edu.models.odometry_noise import FORWARD_HEADING_KEYS, GateRecovery
 
 #: the odometry window [s] chosen by leave-one-robot-out on Dataset 6 (docs/mrclam_noise_fit.md)
 WINDOW_S = 8.0
-RECOVERY = GateRecovery(3, 0.2, math.radians(10.0))
+RECOVERY = GateRecovery(10, 0.2, math.radians(10.0), landmarks=3)
 CALIBRATION_KEYS = ("latency_s", "speed_scale", "turn_scale", "range_offset", "range_scale", "bearing_offset",
                     "bearing_scale")
 
@@ -56,7 +56,8 @@ def fit_structured(robots: dict, window: float = WINDOW_S) -> dict:
     recommended.update({k: odo[k] for k in FORWARD_HEADING_KEYS})
     recommended.update(coloured.to_mapping())
     recommended.update(recovery_rejections=RECOVERY.rejections, recovery_sigma_xy=RECOVERY.sigma_xy,
-                       recovery_sigma_theta=RECOVERY.sigma_theta)
+                       recovery_sigma_theta=RECOVERY.sigma_theta, recovery_landmarks=RECOVERY.landmarks,
+                       filter="invariant")
     return {"recommended": recommended, "robots": sorted(robots), "calibration_robot": rule,
             "odometry": {**odo, "model": "forward_heading", "window_s": float(window)},
             "coloured": coloured.to_mapping(), "base": base}

@@ -1,11 +1,12 @@
-"""The ``fit-noise`` command: fit one MR.CLAM robot's noise against Vicon, or every robot leave-one-out.
+"""The ``fit-noise`` command: fit an MR.CLAM folder's noise against Vicon.
 
-``python -m ekfslam_edu fit-noise DIR [--robot N] [--window S] [--out PATH] [--leave-one-out]`` prints the
-fit (:func:`ekfslam_edu.evaluation.mrclam_fit.fit_noise`) and writes the recommended configuration
-(JSON, atomically) that ``run`` uses by default for MR.CLAM folders: the residual fit, then ``k`` fitted
-for consistency with the invariant filter (:mod:`ekfslam_edu.evaluation.consistency_fit`; ``--no-consistency``:
-the residual fit alone). ``--leave-one-out``
-(:func:`cross_robot`) fits on each robot in turn and runs EKF-SLAM with that fit on every robot.
+``python -m ekfslam_edu fit-noise DIR --all-robots [--out PATH]`` is what ``data/mrclam6/noise.json`` is
+made with: the structured models fitted on every robot of ``DIR`` (:func:`ekfslam_edu.evaluation.structured_fit.
+fit_structured`: forward/heading odometry, coloured measurement noise, the gate-recovery rule, the invariant
+filter). ``fit-noise DIR [--robot N] [--window S] [--out PATH] [--leave-one-out]`` is the earlier one-robot
+fit (:func:`ekfslam_edu.evaluation.mrclam_fit.fit_noise`; then ``k`` fitted for consistency with the
+invariant filter, :mod:`ekfslam_edu.evaluation.consistency_fit`; ``--no-consistency``: the residual fit
+alone); ``--leave-one-out`` (:func:`cross_robot`) fits on each robot in turn and runs EKF-SLAM on every robot.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.evaluation import consistency_fit
 from ekfslam_edu.evaluation.mrclam_fit import choose_fit_robot, fit_noise, format_fit
+from ekfslam_edu.evaluation.structured_fit import fit_structured
 from ekfslam_edu.runs import mrclam_run, report
 from ekfslam_edu.util import atomic
 from ekfslam_edu.util.cli import Parser, positive_float, positive_int, run_command
@@ -68,6 +70,43 @@ def format_cross_robot(table: dict) -> str:
     return "\n".join(lines)
 
 
+def structured(folder) -> dict:
+    """:func:`fit_structured` on every robot of ``folder``, with what made it (JSON-ready)."""
+    robots = {n: mrclam.load_robot(folder, n) for n in mrclam.robots_in(folder)}
+    fit = fit_structured(robots)
+    fit.pop("base")
+    # k: the article's wheel model for the filters that use it (the course's keyword EKF, the capstone), fitted
+    # for consistency on the rule's robot as before; the run's filter uses the forward/heading model instead
+    base = fit_robot(robots[fit["calibration_robot"]])
+    recommended = {**base["recommended"], **{k: v for k, v in fit["recommended"].items() if k != "k"}}
+    return {"recommended": recommended, "consistency": base["consistency"],
+            "fitted_on": {"robots": fit["robots"], "calibration_robot": fit["calibration_robot"],
+                          "rule": "odometry and coloured noise on every robot pooled; the systematic errors and "
+                                  "eq. 10 on the robot with the most landmark measurements inside Vicon"},
+            "odometry": fit["odometry"], "coloured": fit["coloured"], "calibration_fit": base,
+            "command": "python -m ekfslam_edu fit-noise DIR --all-robots --out noise.json",
+            "method": "docs/mrclam_noise_fit.md (the structured models)"}
+
+
+def format_structured(fit: dict) -> str:
+    rec, o = fit["recommended"], fit["odometry"]
+    return "\n".join([
+        f"fitted on:  robots {', '.join(str(n) for n in fit['fitted_on']['robots'])} "
+        f"(systematic errors and eq. 10 on robot {fit['fitted_on']['calibration_robot']})",
+        f"odometry:   forward σ² = ({o['forward_per_m']:.3f})² |Δs|, heading σ² = ({o['heading_per_m']:.3f})² |Δs| + "
+        f"({o['heading_per_rad']:.3f})² |Δθ| + ({o['heading_per_rad_in_place']:.3f})² |Δθ| in place "
+        f"({o['windows']} windows of {o['window_s']:g} s)",
+        f"coloured:   range {100 * rec['coloured_range_share']:.0f}% of eq. 10's variance, τ = "
+        f"{rec['coloured_range_tau_s']:.0f} s; bearing {100 * rec['coloured_bearing_share']:.0f}%, τ = "
+        f"{rec['coloured_bearing_tau_s']:.0f} s",
+        f"range:      σ_r = max({rec['k_r']:.4f} r, {rec['sigma_r_min']:.4f} m); bearing σ_φ = "
+        f"max({rec['k_phi']:.4f} |φ|, {rec['sigma_phi_min']:.4f} rad); gate χ²(2) {rec['gate_probability']}",
+        f"recovery:   {rec['recovery_rejections']} refusals in a row of ≥ {rec['recovery_landmarks']} landmarks → pose "
+        f"+ ({rec['recovery_sigma_xy']:.2f} m, {rec['recovery_sigma_theta']:.3f} rad)",
+        f"filter:     {rec['filter']}",
+    ])
+
+
 def _main(argv) -> int:
     p = Parser(prog="python -m ekfslam_edu fit-noise",
                description="Fit odometry k and the measurement noise of one MR.CLAM robot against Vicon; "
@@ -82,7 +121,28 @@ def _main(argv) -> int:
                    help="the residual fit only (default: k then refitted so the invariant filter's pose NEES mean is 3)")
     p.add_argument("--leave-one-out", action="store_true",
                    help="fit on each robot of the folder in turn and run EKF-SLAM on the others; print the table")
+    p.add_argument("--all-robots", action="store_true",
+                   help="the structured models (forward/heading odometry, coloured noise) on every robot of the "
+                        "folder: how data/mrclam6/noise.json is made")
     a = p.parse_args(argv)
+    if a.all_robots:
+        given = [n for n, v in (("--robot", a.robot), ("--window", a.window), ("--leave-one-out", a.leave_one_out or None),
+                                ("--no-consistency", a.no_consistency or None)) if v is not None]
+        if given:
+            raise ValueError(f"{given[0]}: not with --all-robots (it fits every robot, by its own rule)")
+        if a.out is not None:
+            atomic.writable_file(a.out, "--out")
+        fit = structured(a.path)
+        try:
+            text = json.dumps(fit, indent=2, allow_nan=False) + "\n"
+        except ValueError:
+            raise ValueError(f"{a.path}: the fit holds a value that is not finite; the data cannot be fitted") from None
+        if a.out is not None:
+            atomic.write_text(a.out, text)
+        print(format_structured(fit))
+        if a.out is not None:
+            print(f"written:    {a.out}")
+        return 0
     if a.leave_one_out:
         print(format_cross_robot(cross_robot(a.path, window=a.window, consistency=not a.no_consistency)))
         return 0

@@ -96,6 +96,8 @@ def graph_data(events, start, wheelbase, noise, start_cov=None, observations=Non
             raise TypeError(f"noise: a FilterSpec, a filter or a mapping, got {type(noise).__name__}")
         noise = FilterSpec.from_mapping({k: v for k, v in noise.items() if k != "gate_probability"}, "noise")
     odometry = noise.odometry
+    if getattr(odometry, "wheelbase", b) is None:            # a model read from a file: bound to this robot
+        odometry = odometry.bound(b)
     data = GraphData(start=start, start_cov=start_cov, wheelbase=b, odometry_model=odometry, sensor=noise.sensor,
                      key_t=[None], observations=[[]])
     rel, cov, steps = np.zeros(3), np.zeros((3, 3)), 0

@@ -282,8 +282,9 @@ def test_fit_noise_command_writes_a_loadable_noise_file(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_bundled_noise_file_is_what_fit_noise_gives():
-    fit = fit_noise.fit_robot(mrclam.load_robot(None, 3))            # the residual fit, then k for consistency
+    fit = fit_noise.structured(mrclam.DEFAULT_DATASET)        # fit-noise DIR --all-robots
     stored = json.loads((mrclam.DEFAULT_DATASET / "noise.json").read_text())
+    assert set(stored["recommended"]) == set(fit["recommended"])
     for key, v in stored["recommended"].items():
         if isinstance(v, str) or v is None:
             assert fit["recommended"][key] == v, key
@@ -293,13 +294,20 @@ def test_bundled_noise_file_is_what_fit_noise_gives():
 
 @pytest.mark.slow
 def test_bundled_robot_one_reaches_its_numbers():
-    """Robot 1 (not used for the fit) with the recommended noise: what docs/honest_ekf_slam.md reports."""
+    """Robot 1 with the shipped structured models: honest by component (docs/mrclam_noise_fit.md)."""
     s = report.summarize(mrclam_run.run_mrclam(mrclam.load_robot(None, 1)))
     assert s["markers_mapped"] == 15
-    assert s["landmark_rmse_aligned_m"] == pytest.approx(0.094, abs=0.003)    # docs/honest_ekf_slam.md
-    assert s["pose_rmse_aligned_m"] < 0.65 * s["dead_reckoning_rmse_m"]       # 0.27 m vs 1.89 m
-    assert 1.5 <= s["pose_nees_mean"] <= 10 and s["landmark_fraction_in_3sigma"] >= 0.5   # the consistency bands
+    assert 0.5 <= s["heading_nees_mean"] <= 2 and s["heading_vacuous_fraction"] <= 0.01
+    assert 1 <= s["position_nees_mean"] <= 4 and s["map_shape_nees_per_dof"] <= 2
+    assert s["landmark_pairs_fraction_in_3sigma"] >= 0.9 and s["landmark_rmse_aligned_m"] < 0.06
+    assert s["pose_rmse_aligned_m"] < 0.65 * s["dead_reckoning_rmse_m"]
     assert 0 < s["rejected_fraction"] < 0.05
+
+
+def test_fit_noise_all_robots_refuses_the_one_robot_options(capsys):
+    assert cli_main(["fit-noise", str(mrclam.DEFAULT_DATASET), "--all-robots", "--robot", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --robot: not with --all-robots")
 
 
 def test_run_dispatches_mrclam_folders_and_names_both_layouts(ds, tmp_path, capsys):
