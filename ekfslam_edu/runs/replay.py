@@ -81,11 +81,11 @@ def evaluate(slam: EKFSLAM, association: Association, events: Iterable, true_mar
     return s
 
 
-def sensor_limit(trace: Trace, truth_at: Callable, true_markers: dict, noise: Callable) -> dict:
+def sensor_limit(trace: Trace, truth_at: Callable, true_markers: dict, measurement_cov: Callable) -> dict:
     """The associator of ``trace`` given the true pose (``truth_at(t)``) and map at every frame it saw:
-    :func:`ekfslam_edu.evaluation.association_eval.sensor_scores` (empty for known ids); ``noise(r, φ)`` is
-    the measurement covariance (a filter's ``sensor.cov``)."""
+    :func:`ekfslam_edu.evaluation.association_eval.sensor_scores` (empty for known ids);
+    ``measurement_cov(r, φ)`` is ``Q`` (a filter's ``sensor.cov``, eq. 10 with floors)."""
     if trace.association is None or isinstance(trace.association, KnownAssociation):
         return {}
     frames = [(truth_at(t), obs, ids) for t, obs, ids in trace.frame_observations]
-    return sensor_scores(trace.association, frames, true_markers, noise)
+    return sensor_scores(trace.association, frames, true_markers, measurement_cov)
