@@ -1,1 +1,1 @@
-"""What only the notebooks use: widgets, the student edition, and the studies behind the chapters' experiments. Production code never imports this layer."""
+"""What only the notebooks use: widgets, the reference map of the exercises, and the studies behind the chapters' experiments. Production code never imports this layer."""

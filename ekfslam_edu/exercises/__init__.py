@@ -17,7 +17,7 @@ The API a chapter module uses:
 - ``solved(func)``: whether ``func`` passed its check earlier in the session.
 - ``call(func, *args, name=...)``: calls the learner's function; a crash becomes :class:`ExerciseFailed`
   naming the learner's line and the arguments' types and shapes. While ``grade`` grades, the exercise's
-  references refuse to be called from inside (the answer is then wrong, with that reason).
+  references are absent from the learner's copy of the package (calling one fails, naming it).
 - ``compare``, ``expect_close``, ``unpack``, ``passed``: comparison helpers; ``compare``'s ``hints`` pair
   known wrong answers with the explanation shown when the learner's result equals one of them.
 """
