@@ -15,6 +15,7 @@ import numpy as np
 
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.evaluation import metrics
+from ekfslam_edu.filter.spec import STRUCTURED_KEYS
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.runs import mrclam_run, report
 
@@ -34,10 +35,16 @@ def shipped() -> dict:
     return mrclam_run.load_noise()
 
 
+def wheel_model(noise: dict) -> dict:
+    """``noise`` with the article's wheel model (``k``) and white measurement noise: the structured models'
+    keys (forward/heading odometry, coloured noise, gate recovery) left out."""
+    return {k: v for k, v in noise.items() if k not in STRUCTURED_KEYS}
+
+
 def residual() -> dict:
     """The residual fit alone (``k`` from 0.24 s windows) with the standard EKF: the chapter's starting point."""
     k = json.loads(mrclam_run.DEFAULT_NOISE_FILE.read_text())["consistency"]["k_residual"]
-    return dict(shipped(), k=float(k), filter="ekf")
+    return dict(wheel_model(shipped()), k=float(k), filter="ekf")
 
 
 #: the remedies, each a change of :func:`residual`
@@ -46,13 +53,16 @@ REMEDIES = {
     "FEJ": {"filter": "fej"},
     "invariant": {"filter": "invariant"},
     "invariant + bias states": {"filter": "invariant", "bias": "estimate", "bias_prior_std": BIAS_PRIOR_STD},
-    "invariant, k fitted for consistency (run's default)": "shipped",
+    "invariant, k fitted for consistency": "wheels",
+    "structured models (run's default)": "shipped",
 }
 
 
 def remedy(name: str) -> dict:
     change = REMEDIES[name]
-    return shipped() if change == "shipped" else dict(residual(), **change)
+    if change == "shipped":
+        return shipped()
+    return wheel_model(shipped()) if change == "wheels" else dict(residual(), **change)
 
 
 @functools.cache
