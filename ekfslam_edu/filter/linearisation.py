@@ -40,8 +40,15 @@ class Standard:
         """The prediction is done; ``pose`` is ``ξ̂_{k+1|k}``."""
 
     def motion_jacobian(self, new_pose: np.ndarray, G_xi: np.ndarray) -> np.ndarray:
-        """``G_ξ`` (eq. 3) for the step that ends at ``new_pose``."""
-        return G_xi
+        """``G_ξ`` (eq. 3) for the step that ends at ``new_pose``: the model's, with :meth:`motion_column`."""
+        G = np.array(G_xi, dtype=float)
+        G[0, 2], G[1, 2] = self.motion_column(float(new_pose[0]), float(new_pose[1]), float(G[0, 2]), float(G[1, 2]))
+        return G
+
+    def motion_column(self, x: float, y: float, g0: float, g1: float) -> tuple[float, float]:
+        """``G_ξ``'s heading column ``(G_ξ[0, 2], G_ξ[1, 2])`` (the rest of eq. 3 is the identity) for the step
+        that ends at ``(x, y)``, given the model's ``(g0, g1) = (−Δs sin, Δs cos)``."""
+        return g0, g1
 
     def observation_jacobian(self, marker_id: int, H_nu: np.ndarray) -> np.ndarray:
         """``H_ν`` (eq. 13) of a re-observed marker."""
@@ -73,6 +80,7 @@ class FirstEstimates(Standard):
 
     def __init__(self, pose: np.ndarray):
         self._propagated = np.array(pose[:2], dtype=float)   # p̂_{k|k−1}
+        self._px, self._py = float(pose[0]), float(pose[1])
         self._first: dict[int, np.ndarray] = {}              # marker id → m̂ at initialisation
 
     @property
@@ -87,12 +95,10 @@ class FirstEstimates(Standard):
 
     def predicted(self, pose: np.ndarray) -> None:
         self._propagated = np.array(pose[:2], dtype=float)
+        self._px, self._py = float(pose[0]), float(pose[1])
 
-    def motion_jacobian(self, new_pose: np.ndarray, G_xi: np.ndarray) -> np.ndarray:
-        G = G_xi.copy()
-        G[0, 2] = -(new_pose[1] - self._propagated[1])
-        G[1, 2] = new_pose[0] - self._propagated[0]
-        return G
+    def motion_column(self, x: float, y: float, g0: float, g1: float) -> tuple[float, float]:
+        return -(y - self._py), x - self._px
 
     def jacobian_at_first_estimates(self, marker_id: int) -> np.ndarray:
         """``H_ν`` (eq. 13) of ``marker_id`` at ``p̂_{k|k−1}`` and its first estimate: what the update uses."""

@@ -205,9 +205,57 @@ class EKFSLAM(StateStore):
         """
         ds_l, ds_r = finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r")
         dt = None if dt is None else nonnegative_scalar(dt, "dt")
-        wheels = self.bias_block is not None and self.bias_block.has_wheels
+        if self.bias_block is not None and self.bias_block.has_wheels:
+            self._predict_with_wheel_scales(ds_l, ds_r, dt)
+        else:
+            self._predict_blocks(ds_l, ds_r, dt)
+        self.linearisation.predicted(self._mu[:3])
+
+    def _refuse_prediction(self, ds_l: float, ds_r: float) -> None:
+        raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
+                         f"or the filter's wheelbase={self.wheelbase!r}, odometry={self.odometry!r} are too extreme")
+
+    def _predict_blocks(self, ds_l: float, ds_r: float, dt: float | None) -> None:
+        """eq. 5-8 in scalars: ``G_ξ = I + g e_θᵀ`` (eq. 3), so ``Σ_ξξ`` takes a few float products and
+        ``Σ_ξm ← G_ξ Σ_ξm`` adds ``g`` times the heading row to the x, y rows (in a buffer, checked, copied)."""
+        n, P, mu, b = self._n, self._cov, self._mu, self.wheelbase
+        x, y, th, ds, c, s = motion.odometry_step_scalars(*mu[:3].tolist(), ds_l, ds_r, b)      # eq. 1
+        g0, g1 = self.linearisation.motion_column(x, y, -ds * s, ds * c)                     # eq. 3
+        (s00, s01), (s10, s11) = self.odometry.cov_unchecked(ds_l, ds_r, dt).tolist()       # Σ_u, eq. 2
+        a, ib = ds / (2.0 * b), 1.0 / b                                                      # G_u′, eq. 4
+        u00, u01, u10, u11 = 0.5 * c + a * s, 0.5 * c - a * s, 0.5 * s - a * c, 0.5 * s + a * c
+        t00, t01 = s00 * u00 + s01 * u01, s10 * u00 + s11 * u01      # Σ_u G_u′ᵀ, column by column
+        t10, t11 = s00 * u10 + s01 * u11, s10 * u10 + s11 * u11
+        t20, t21 = (s01 - s00) * ib, (s11 - s10) * ib
+        (p00, p01, p02), (p10, p11, p12), (_, _, p22) = P[:3, :3].tolist()
+        q00, q01, q02 = p00 + g0 * p02, p01 + g0 * p12, p02 + g0 * p22                    # G_ξ Σ_ξξ, rows 0-1
+        q10, q11, q12 = p10 + g1 * p02, p11 + g1 * p12, p12 + g1 * p22
+        r00 = q00 + q02 * g0 + (u00 * t00 + u01 * t01)                                        # eq. 6, robot block
+        r01 = 0.5 * ((q01 + q02 * g1) + (q10 + q12 * g0)) + (u00 * t10 + u01 * t11)
+        r02 = q02 + (u00 * t20 + u01 * t21)
+        r11 = q11 + q12 * g1 + (u10 * t10 + u11 * t11)
+        r12 = q12 + (u10 * t20 + u11 * t21)
+        r22 = p22 + (t21 - t20) * ib
+        if not math.isfinite(x + y + th + r00 + r01 + r02 + r11 + r12 + r22 + g0 + g1) and not all(
+                map(math.isfinite, (x, y, th, r00, r01, r02, r11, r12, r22, g0, g1))):
+            self._refuse_prediction(ds_l, ds_r)
+        if n > 3:                                                   # eq. 6, robot-map block
+            buf, g = self._cross_buffer[:, :n - 3], self._g
+            g[0, 0], g[1, 0] = g0, g1
+            with np.errstate(over="ignore", invalid="ignore"):
+                np.multiply(g, P[2, 3:n], out=buf)
+                buf += P[:2, 3:n]
+            if not _finite(buf):
+                self._refuse_prediction(ds_l, ds_r)
+            P[:2, 3:n] = buf
+            P[3:n, :2] = buf.T
+        mu[0], mu[1], mu[2] = x, y, th
+        P[:3, :3] = ((r00, r01, r02), (r01, r11, r12), (r02, r12, r22))
+
+    def _predict_with_wheel_scales(self, ds_l: float, ds_r: float, dt: float | None) -> None:
+        """eq. 5-8 with the wheels' scale biases: eq. 1 on ``(1 + s) Δs``, eq. 6 with their columns."""
         n, P, mu = self._n, self._cov, self._mu
-        dl, dr = (ds_l * (1.0 + mu[7]), ds_r * (1.0 + mu[8])) if wheels else (ds_l, ds_r)
+        dl, dr = ds_l * (1.0 + mu[7]), ds_r * (1.0 + mu[8])
         with np.errstate(over="ignore", invalid="ignore"):
             new_pose, G_xi, G_u = motion.odometry_step_unchecked(mu[:3], dl, dr, self.wheelbase)
             G_xi = self.linearisation.motion_jacobian(new_pose, G_xi)
@@ -215,17 +263,13 @@ class EKFSLAM(StateStore):
             robot = G_xi @ P[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T           # eq. 6, robot block
             cross = G_xi @ P[:3, 3:n]                                            # eq. 6, robot-map block
         if not _finite(new_pose, robot, cross):
-            raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
-                             f"or the filter's wheelbase={self.wheelbase!r}, odometry={self.odometry!r} are too extreme")
-        if wheels:
-            A, P_ss = P[:3, biases.WHEEL_ROWS].copy(), P[biases.WHEEL_ROWS, biases.WHEEL_ROWS].copy()
+            self._refuse_prediction(ds_l, ds_r)
+        A, P_ss = P[:3, biases.WHEEL_ROWS].copy(), P[biases.WHEEL_ROWS, biases.WHEEL_ROWS].copy()
         mu[:3] = new_pose
         P[:3, :3] = 0.5 * (robot + robot.T)
         P[:3, 3:n] = cross
         P[3:n, :3] = cross.T
-        if wheels:
-            biases.add_wheel_scales(P, n, G_xi, G_u * np.array([ds_l, ds_r]), A, P_ss)
-        self.linearisation.predicted(mu[:3])
+        biases.add_wheel_scales(P, n, G_xi, G_u * np.array([ds_l, ds_r]), A, P_ss)
 
     # ------------------------------------------------------------ update / augmentation
     def refusal(self, r: float, phi: float, new: bool = True) -> tuple[str, str] | None:

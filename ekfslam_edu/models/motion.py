@@ -77,15 +77,8 @@ def odometry_step(pose: ArrayLike, ds_l: float, ds_r: float,
 def odometry_step_unchecked(pose: ArrayLike, ds_l: float, ds_r: float,
                             b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`odometry_step` without the argument checks."""
-    x, y, theta = pose
-    ds = 0.5 * (ds_r + ds_l)
-    dtheta = (ds_r - ds_l) / b
-    heading = theta + 0.5 * dtheta  # the chord's direction: mid-step heading
-    if not math.isfinite(heading):  # math.cos(inf) raises; a NaN pose lets the caller name the bad input
-        heading = math.nan
-    c, s = math.cos(heading), math.sin(heading)
-
-    new_pose = np.array([x + ds * c, y + ds * s, wrap_angle(float(theta + dtheta))])
+    x, y, theta, ds, c, s = odometry_step_scalars(*(float(v) for v in pose), ds_l, ds_r, b)
+    new_pose = np.array([x, y, theta])
 
     G_xi = np.array([[1.0, 0.0, -ds * s],
                      [0.0, 1.0, ds * c],
@@ -96,6 +89,19 @@ def odometry_step_unchecked(pose: ArrayLike, ds_l: float, ds_r: float,
                     [0.5 * s - a * c, 0.5 * s + a * c],
                     [-1.0 / b, 1.0 / b]])
     return new_pose, G_xi, G_u
+
+
+def odometry_step_scalars(x: float, y: float, theta: float, ds_l: float, ds_r: float,
+                          b: float) -> tuple[float, float, float, float, float, float]:
+    """eq. 1 on plain floats, unchecked: ``(x', y', θ', Δs, cos, sin)`` of the mid-step heading ``θ + Δθ/2``
+    (``G_ξ``'s heading column is ``(−Δs sin, Δs cos)``, eq. 3). The filter's prediction runs on these."""
+    ds = 0.5 * (ds_r + ds_l)
+    dtheta = (ds_r - ds_l) / b
+    heading = theta + 0.5 * dtheta  # the chord's direction: mid-step heading
+    if not math.isfinite(heading):  # math.cos(inf) raises; a NaN pose lets the caller name the bad input
+        heading = math.nan
+    c, s = math.cos(heading), math.sin(heading)
+    return x + ds * c, y + ds * s, wrap_angle(float(theta + dtheta)), ds, c, s
 
 
 def odometry_step_batch(poses: ArrayLike, ds_l: ArrayLike, ds_r: ArrayLike, wheelbase: float) -> np.ndarray:

@@ -98,8 +98,15 @@ class ForwardHeading:
         return self.cov_unchecked(finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r"), dt)
 
     def cov_unchecked(self, ds_l: float, ds_r: float, dt: float | None = None) -> np.ndarray:
-        vs, vt = (float(v) for v in self.variances(ds_l, ds_r))
-        h = 0.25 * self.wheelbase * self.wheelbase * vt           # (b/2)² σ_θ² (variances checked b)
+        # variances' arithmetic on plain floats (run on every prediction step)
+        b = self._b()
+        s, th = 0.5 * (ds_l + ds_r), (ds_r - ds_l) / b
+        in_place = abs(s) < INPLACE * 0.5 * b * abs(th)
+        s, th = abs(s), abs(th)
+        a, c, d, e = self.forward_per_m, self.heading_per_m, self.heading_per_rad, self.heading_per_rad_in_place
+        vs = a * a * s
+        vt = c * c * s + d * d * (0.0 if in_place else th) + e * e * (th if in_place else 0.0)
+        h = 0.25 * b * b * vt                                     # (b/2)² σ_θ²
         return np.array([[vs + h, vs - h], [vs - h, vs + h]])
 
     def sample(self, rng: np.random.Generator, ds_l, ds_r, dt=None, size: tuple = ()) -> np.ndarray:
