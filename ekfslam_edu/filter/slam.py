@@ -211,9 +211,10 @@ class EKFSLAM(StateStore):
             self._predict_blocks(ds_l, ds_r, dt)
         self.linearisation.predicted(self._mu[:3])
 
-    def _refuse_prediction(self, ds_l: float, ds_r: float) -> None:
-        raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r "
-                         f"or the filter's wheelbase={self.wheelbase!r}, odometry={self.odometry!r} are too extreme")
+    def _refuse_prediction(self, ds_l: float, ds_r: float, *values: float) -> None:   # unless all values are finite
+        if not values or not all(map(math.isfinite, values)):
+            raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r or the filter's "
+                             f"wheelbase={self.wheelbase!r}, odometry={self.odometry!r} are too extreme")
 
     def _predict_blocks(self, ds_l: float, ds_r: float, dt: float | None) -> None:
         """eq. 5-8 in scalars: ``G_ξ = I + g e_θᵀ`` (eq. 3), so ``Σ_ξξ`` takes a few float products and
@@ -232,25 +233,24 @@ class EKFSLAM(StateStore):
         q10, q11, q12 = p10 + g1 * p02, p11 + g1 * p12, p12 + g1 * p22
         r00 = q00 + q02 * g0 + (u00 * t00 + u01 * t01)                                        # eq. 6, robot block
         r01 = 0.5 * ((q01 + q02 * g1) + (q10 + q12 * g0)) + (u00 * t10 + u01 * t11)
-        r02 = q02 + (u00 * t20 + u01 * t21)
-        r11 = q11 + q12 * g1 + (u10 * t10 + u11 * t11)
-        r12 = q12 + (u10 * t20 + u11 * t21)
-        r22 = p22 + (t21 - t20) * ib
-        if not math.isfinite(x + y + th + r00 + r01 + r02 + r11 + r12 + r22 + g0 + g1) and not all(
-                map(math.isfinite, (x, y, th, r00, r01, r02, r11, r12, r22, g0, g1))):
-            self._refuse_prediction(ds_l, ds_r)
+        r02, r12 = q02 + (u00 * t20 + u01 * t21), q12 + (u10 * t20 + u11 * t21)
+        r11, r22 = q11 + q12 * g1 + (u10 * t10 + u11 * t11), p22 + (t21 - t20) * ib
+        if not math.isfinite(x + y + th + r00 + r01 + r02 + r11 + r12 + r22 + g0 + g1):   # a finite sum: all finite
+            self._refuse_prediction(ds_l, ds_r, x, y, th, r00, r01, r02, r11, r12, r22, g0, g1)
         if n > 3:                                                   # eq. 6, robot-map block
             buf, g = self._cross_buffer[:, :n - 3], self._g
             g[0, 0], g[1, 0] = g0, g1
             with np.errstate(over="ignore", invalid="ignore"):
                 np.multiply(g, P[2, 3:n], out=buf)
                 buf += P[:2, 3:n]
-            if not _finite(buf):
-                self._refuse_prediction(ds_l, ds_r)
+                total = np.add.reduce(buf, axis=None)
+            if not math.isfinite(total):                        # a finite sum: all finite (else look at each)
+                self._refuse_prediction(ds_l, ds_r, *buf.ravel().tolist())
             P[:2, 3:n] = buf
             P[3:n, :2] = buf.T
         mu[0], mu[1], mu[2] = x, y, th
-        P[:3, :3] = ((r00, r01, r02), (r01, r11, r12), (r02, r12, r22))
+        P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2] = r00, r01, r02, r11, r12, r22
+        P[1, 0], P[2, 0], P[2, 1] = r01, r02, r12
 
     def _predict_with_wheel_scales(self, ds_l: float, ds_r: float, dt: float | None) -> None:
         """eq. 5-8 with the wheels' scale biases: eq. 1 on ``(1 + s) Δs``, eq. 6 with their columns."""
