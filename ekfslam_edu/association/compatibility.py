@@ -15,10 +15,13 @@ The statistics every association rule (:mod:`ekfslam_edu.association.rules`) dec
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.models.chi2 import chi2_ppf
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.models.measurement import observe_unchecked
@@ -32,7 +35,7 @@ def chi2_threshold(probability: float, dof: int) -> float:
     return chi2_ppf(probability, dof)
 
 
-def mahalanobis2(z, z_hat, S) -> float:
+def mahalanobis2(z: ArrayLike, z_hat: ArrayLike, S: ArrayLike) -> float:
     """``d² = νᵀ S⁻¹ ν`` with ``ν = z − ẑ``, its bearing wrapped to (−π, π] (eq. 15's innovation).
 
     χ²(2)-distributed when ``z`` really is an observation of the landmark predicted as ``(ẑ, S)``.
@@ -58,7 +61,7 @@ class MapPrediction:
     HPH: np.ndarray       # (2N, 2N)
 
     @classmethod
-    def of(cls, slam) -> MapPrediction:
+    def of(cls, slam: EKFSLAM) -> MapPrediction:
         ids = slam.landmark_ids
         rows = getattr(slam, "observation_rows", None)   # a filter with more to its observation model (its errors)
         model = [rows(mid) for mid in ids] if rows is not None else None
@@ -122,7 +125,7 @@ class MapPrediction:
         w = np.linalg.solve(L, nu)
         return float(w @ w), L
 
-    def joint_nis(self, pairs, z: np.ndarray, Q: np.ndarray) -> float:
+    def joint_nis(self, pairs: Sequence[tuple[int, int]], z: np.ndarray, Q: np.ndarray) -> float:
         """Joint ``D² = νᵀ S⁻¹ ν`` of the stacked innovation of ``pairs`` [(obs i, landmark slot j)].
 
         ``S`` is the full joint covariance (cross terms included), so D² follows χ²(2k) when every
@@ -130,7 +133,8 @@ class MapPrediction:
         """
         return self._joint(pairs, z, Q)[0] if pairs else 0.0
 
-    def joint_log_likelihood(self, pairs, z: np.ndarray, Q: np.ndarray):
+    def joint_log_likelihood(self, pairs: Sequence[tuple[int, int]], z: np.ndarray,
+                             Q: np.ndarray) -> tuple[float, float]:
         """``(D², ℓ)`` of a hypothesis: its joint NIS and ``ℓ = −½ (D² + ln det S)`` with the joint ``S``."""
         if not pairs:
             return 0.0, 0.0
@@ -138,7 +142,7 @@ class MapPrediction:
         return D2, -0.5 * (D2 + 2.0 * float(np.sum(np.log(np.diag(L)))))
 
 
-def observation_arrays(slam, observations):
+def observation_arrays(slam: EKFSLAM, observations: Sequence[tuple]) -> tuple[np.ndarray, np.ndarray]:
     """``z`` (M, 2) and the filter's noise ``Q_i`` at each observation (M, 2, 2) — what ``update`` uses."""
     z = np.array([[float(o[1]), wrap_angle(float(o[2]))] for o in observations], dtype=float).reshape(-1, 2)
     Q = np.array([slam.noise(r, phi) for r, phi in z]).reshape(-1, 2, 2)

@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.association.compatibility import chi2_threshold
 from ekfslam_edu.association.landmark_quality import LandmarkQuality, TentativeLandmarks
+from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.util.validate import nonnegative_scalar, open_probability
 
 #: Decision: the observation starts a new landmark.
@@ -54,7 +57,7 @@ def _ratio(v, name: str):
     return float(v)
 
 
-def decide(d2_row, match_gate: float, alpha: float):
+def decide(d2_row: ArrayLike, match_gate: float, alpha: float) -> int | str:
     """Table 10.2's rule for one observation, given its ``d²`` to every landmark (a 1-D array).
 
     The nearest landmark's index when its ``d² ≤ match_gate``; else :data:`NEW` when the nearest
@@ -93,31 +96,31 @@ class Association:
         if self.quality is not None:
             self.quality.reset()
 
-    def associate(self, slam, observations) -> list[Decision]:   # pragma: no cover - abstract
+    def associate(self, slam: EKFSLAM, observations: Sequence[tuple]) -> list[Decision]:   # pragma: no cover
         """Decide for each observation ``(marker_id, r, φ)``; the state is not changed."""
         raise NotImplementedError
 
-    def new_landmark_id(self, slam) -> int:
+    def new_landmark_id(self, slam: EKFSLAM) -> int:
         while self._next_id in slam.landmark_ids:
             self._next_id += 1
         lid = self._next_id
         self._next_id += 1
         return lid
 
-    def after_frame(self, slam) -> list[int]:
+    def after_frame(self, slam: EKFSLAM) -> list[int]:
         """The landmark-quality rule after a frame's updates; returns the landmark ids removed."""
         gone = [] if self.quality is None else self.quality.after_frame(slam, self.frame)
         self.frame += 1
         return gone
 
-    def finish(self, slam) -> list[int]:
+    def finish(self, slam: EKFSLAM) -> list[int]:
         """End of the run: landmarks still provisional were never confirmed, so they leave the map.
 
         (The textbook keeps them on a provisional list, not in the map; see :class:`LandmarkQuality`.)
         """
         return [] if self.quality is None else self.quality.finish(slam)
 
-    def process(self, slam, observations) -> list[Outcome]:
+    def process(self, slam: EKFSLAM, observations: Iterable[tuple]) -> list[Outcome]:
         """Associate one frame's observations, update the filter, apply the quality rule."""
         observations = list(observations)
         decisions = self.associate(slam, observations) if observations else []
@@ -171,7 +174,7 @@ class GeometricAssociation(Association):
             quality = LandmarkQuality()
         super().__init__(quality, first_new_id)
 
-    def is_ambiguous(self, ll_row, d2_row, j: int) -> bool:
+    def is_ambiguous(self, ll_row: Sequence[float], d2_row: Sequence[float], j: int) -> bool:
         """Is pairing with slot ``j`` ambiguous? True when another landmark is inside the gate too and
         the likelihood ratio of the two is below ``ambiguity_ratio`` (an *unique-compatibility* /
         sequential likelihood-ratio test: Bar-Shalom & Fortmann 1988, ch. 6; Neira & Tardós 2001, II;
@@ -181,6 +184,6 @@ class GeometricAssociation(Association):
         others = [k for k in range(len(d2_row)) if k != j and d2_row[k] <= self.match_gate]
         return bool(others) and ll_row[j] - max(ll_row[k] for k in others) < self.log_ratio
 
-    def unpaired(self, d2_row) -> str:
+    def unpaired(self, d2_row: ArrayLike) -> str:
         """Thrun's Table 10.2 rule for an observation left unpaired: new if the best d² exceeds α."""
         return NEW if decide(d2_row, -math.inf, self.alpha) is NEW else REJECT

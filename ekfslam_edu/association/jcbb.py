@@ -11,10 +11,13 @@ likelihood-ratio test against rival hypotheses.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ekfslam_edu.association.compatibility import MapPrediction, chi2_threshold, observation_arrays
 from ekfslam_edu.association.interface import NEW, REJECT, Decision, GeometricAssociation
+from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.util.validate import open_probability
 
 #: JCBB's default likelihood ratio a pairing must beat every jointly compatible rival by: 100:1, the
@@ -24,7 +27,7 @@ DEFAULT_AMBIGUITY_RATIO = 100.0
 
 
 def jcbb(pred: MapPrediction, z: np.ndarray, Q: np.ndarray, gate: float, joint_probability: float,
-         max_nodes: int = 100_000):
+         max_nodes: int = 100_000) -> tuple[list[int | None], float, np.ndarray, int]:
     """Joint compatibility branch and bound (Neira & Tardós 2001) over one frame.
 
     Finds the hypothesis — each observation paired with a distinct landmark or with none — with the
@@ -127,7 +130,7 @@ class JCBB(GeometricAssociation):
             joint_probability, "joint_probability")
         self.last_nodes = 0
 
-    def associate(self, slam, observations) -> list[Decision]:
+    def associate(self, slam: EKFSLAM, observations: Sequence[tuple]) -> list[Decision]:
         z, Q = observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
         pairing, _, d2, self.last_nodes = jcbb(pred, z, Q, self.match_gate, self.joint_probability)

@@ -22,6 +22,7 @@ import numpy as np
 
 from ekfslam_edu.util.validate import open_probability, positive_int
 from ekfslam_edu.association.compatibility import chi2_threshold
+from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.models.measurement import inverse_observe
 
 
@@ -64,7 +65,7 @@ class LandmarkQuality:
     def provisional(self) -> list[int]:
         return list(self._created)
 
-    def after_frame(self, slam, frame: int) -> list[int]:
+    def after_frame(self, slam: EKFSLAM, frame: int) -> list[int]:
         """Confirm or remove provisional landmarks; return the ids removed in this frame."""
         gone = []
         for lid in list(self._created):
@@ -78,7 +79,7 @@ class LandmarkQuality:
         self.removed.extend(gone)
         return gone
 
-    def finish(self, slam) -> list[int]:
+    def finish(self, slam: EKFSLAM) -> list[int]:
         """End of the run: remove the landmarks still provisional (never confirmed); return their ids."""
         gone = [lid for lid in self.provisional if lid in slam.landmark_ids]
         for lid in gone:
@@ -119,13 +120,13 @@ class TentativeLandmarks(LandmarkQuality):
         self.candidates: list[dict] = []      # {"m", "P", "created", "seen", "last"}
         self.dropped = 0                      # tentative points never confirmed
 
-    def world_point(self, slam, r: float, phi: float):
+    def world_point(self, slam: EKFSLAM, r: float, phi: float) -> tuple[np.ndarray, np.ndarray]:
         """``(m, Σ_m)`` of an observation from the current pose (eq. 17-20; the pose's own uncertainty included)."""
         m, G_p, G_z = inverse_observe(slam.pose, r, phi)
         P = G_p @ slam.pose_cov @ G_p.T + G_z @ slam.noise(r, phi) @ G_z.T
         return np.asarray(m, dtype=float), 0.5 * (P + P.T)
 
-    def propose(self, slam, r: float, phi: float, frame: int) -> str:
+    def propose(self, slam: EKFSLAM, r: float, phi: float, frame: int) -> str:
         """A :data:`~ekfslam_edu.association.interface.NEW` observation: ``"confirm"`` (create the landmark now), ``"tentative"`` (kept on
         the list) or ``"ambiguous"`` (two tentative points could have made it; not used)."""
         m, P = self.world_point(slam, r, phi)
@@ -155,7 +156,7 @@ class TentativeLandmarks(LandmarkQuality):
     def provisional(self) -> list[int]:
         return []                              # nothing provisional is ever in the state
 
-    def after_frame(self, slam, frame: int) -> list[int]:
+    def after_frame(self, slam: EKFSLAM, frame: int) -> list[int]:
         """The counter rule: tentative points not confirmed within ``window`` frames are dropped."""
         keep = [c for c in self.candidates if frame - c["created"] < self.window]
         self.dropped += len(self.candidates) - len(keep)

@@ -16,12 +16,15 @@ scoring them against true ids is :mod:`ekfslam_edu.evaluation.association_eval`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ekfslam_edu.association.compatibility import MapPrediction, chi2_threshold, mahalanobis2, observation_arrays
 from ekfslam_edu.association.interface import REJECT, Association, Decision, GeometricAssociation
 from ekfslam_edu.association.jcbb import JCBB
 from ekfslam_edu.association.landmark_quality import LandmarkQuality, TentativeLandmarks
+from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.util.validate import open_probability
 
 #: The rules :func:`make_association` knows by name (the commands' ``--association`` choices).
@@ -51,7 +54,7 @@ class KnownAssociation(Association):
             open_probability(gate_probability, "gate_probability"), 2)
         super().__init__(quality)
 
-    def associate(self, slam, observations) -> list[Decision]:
+    def associate(self, slam: EKFSLAM, observations: Sequence[tuple]) -> list[Decision]:
         out = []
         known = set(slam.landmark_ids)
         for o in observations:
@@ -93,7 +96,7 @@ class NearestNeighbour(GeometricAssociation):
 
     name = "nn"
 
-    def associate(self, slam, observations) -> list[Decision]:
+    def associate(self, slam: EKFSLAM, observations: Sequence[tuple]) -> list[Decision]:
         z, Q = observation_arrays(slam, observations)
         pred = MapPrediction.of(slam)
         d2 = pred.mahalanobis(z, Q)
@@ -116,8 +119,9 @@ class NearestNeighbour(GeometricAssociation):
                          float(z[i, 0]), float(z[i, 1])) for i in range(len(z))]
 
 
-def make_association(name: str, gate_probability=None, alpha=None, window=None, min_observations=None,
-                     ambiguity_ratio="default", tentative=False):
+def make_association(name: str, gate_probability: float | None = None, alpha: float | None = None,
+                     window: int | None = None, min_observations: int | None = None,
+                     ambiguity_ratio: float | str | None = "default", tentative: bool = False) -> Association:
     """An associator by name (``known``, ``nn``, ``jcbb``), all parameters checked before anything runs.
 
     ``None`` keeps a parameter's default (``ambiguity_ratio``: ``"default"`` keeps it, ``None`` turns the

@@ -110,7 +110,8 @@ def test_observation_refused_is_exported_at_the_top_level():
 @pytest.mark.parametrize("module", [f"ekfslam_edu.{m}" for m in (
     "models.geometry", "models.motion", "models.measurement", "models.jacobians", "models.noise", "filter.spec",
     "filter.build", "filter.linearisation", "filter.slam", "filter.state", "filter.bias", "filter.numerics",
-    "runs.pipeline", "runs.loop", "runs.mrclam_run", "runs.replay", "runs.result")])
+    "runs.pipeline", "runs.loop", "runs.mrclam_run", "runs.replay", "runs.result", "association.compatibility",
+    "association.interface", "association.jcbb", "association.landmark_quality", "association.rules")])
 def test_public_functions_are_annotated(module):
     """Every public function and method of these modules annotates its arguments and its result (the
     textbook oracle stays as the learner reads it; the other noise models and commands are not listed yet)."""
