@@ -19,6 +19,7 @@ One step's ``G_u′ Σ_u G_u′ᵀ`` has rank 2 (two wheels, three pose coordina
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -30,11 +31,31 @@ from ekfslam_edu.models import measurement, motion
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.util.validate import covariance, finite_array, positive_scalar
 
-try:
-    import gtsam
-    from gtsam.symbol_shorthand import L, X
-except ImportError:                 # a Python without a gtsam wheel: the estimators say so when asked
-    gtsam = L = X = None
+
+
+class _Gtsam:
+    """gtsam, imported on first use, so a command that never smooths (``run`` with the EKF) does not pay
+    its import (about 0.1 s). A third-party optional dependency: where it has no wheel, the estimators
+    say so when asked (:func:`require_gtsam`)."""
+
+    def __getattr__(self, name: str):
+        import gtsam
+        return getattr(gtsam, name)
+
+
+gtsam = _Gtsam()
+HAVE_GTSAM = importlib.util.find_spec("gtsam") is not None
+
+
+def X(i: int) -> int:
+    """The key of pose variable ``i`` (``gtsam.symbol_shorthand.X``)."""
+    return gtsam.symbol("x", i)
+
+
+def L(j: int) -> int:
+    """The key of landmark variable ``j`` (``gtsam.symbol_shorthand.L``)."""
+    return gtsam.symbol("l", j)
+
 
 #: the event kinds of :mod:`ekfslam_edu.runs.events` (the same strings: this layer sits below ``runs``)
 PREDICT, FRAME, POSE = "predict", "frame", "pose"
@@ -44,7 +65,7 @@ FLOOR = 1e-6
 
 def require_gtsam(what: str = "smoothing") -> None:
     """``ImportError`` naming ``what`` when gtsam is not installed (no wheel for this Python)."""
-    if gtsam is None:
+    if not HAVE_GTSAM:
         raise ImportError(f"{what}: needs gtsam (pip install gtsam; no wheel for this Python?)")
 
 
