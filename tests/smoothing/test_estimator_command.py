@@ -7,6 +7,7 @@ import json
 
 import pytest
 from command_checking import command_fails, tree
+from room_prefix import room_prefix
 
 pytest.importorskip("gtsam", reason="gtsam has no wheel for this Python: the smoothers are skipped")
 
@@ -15,19 +16,25 @@ from ekfslam_edu.runs import export  # noqa: E402
 from ekfslam_edu.util import atomic  # noqa: E402
 
 
-def run(tmp_path, capfd, estimator):
+@pytest.fixture(scope="module")
+def short_room(tmp_path_factory):
+    """The room run's first 30 s (a fifth of it): enough for the smoothers to beat the filter."""
+    return room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0)
+
+
+def run(tmp_path, capfd, estimator, room):
     d = tmp_path / estimator
-    argv = ["run", "--observations", "--no-progress", "--out", str(d), "--json", str(d / "s.json"),
+    argv = ["run", str(room), "--observations", "--no-progress", "--out", str(d), "--json", str(d / "s.json"),
             "--export", str(d / "exp"), "--estimator", estimator]
     assert main(argv) == 0
     out = capfd.readouterr().out
     return json.loads((d / "s.json").read_text()), out, d
 
 
-def test_each_estimator_gives_the_same_keys_lines_and_files(tmp_path, capfd):
-    ekf, ekf_out, _ = run(tmp_path, capfd, "ekf")
+def test_each_estimator_gives_the_same_keys_lines_and_files(tmp_path, capfd, short_room):
+    ekf, ekf_out, _ = run(tmp_path, capfd, "ekf", short_room)
     for estimator in ("batch", "isam2"):
-        s, out, d = run(tmp_path, capfd, estimator)
+        s, out, d = run(tmp_path, capfd, estimator, short_room)
         assert sorted(s) == sorted(ekf), estimator
         assert [line.split(":")[0] for line in out.splitlines()] == [line.split(":")[0] for line in ekf_out.splitlines()]
         assert f"{estimator} smoother (GTSAM)" in s["source"] and s["nis_mean"] is None
