@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 from command_checking import command_fails, tree
+from room_prefix import room_prefix
 
 from ekfslam_edu.__main__ import main
 from ekfslam_edu.association import rules
@@ -21,8 +22,14 @@ from ekfslam_edu.util import atomic
 
 
 @pytest.fixture(scope="module")
-def room():
-    return pipeline.run_slam(load_run(), use_frames=False, filter_kwargs=dict(pipeline.ROOM_FILTER))
+def short_room(tmp_path_factory):
+    """The room run's first 30 s (12 markers mapped): what the export and its folder rules need to show."""
+    return room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0)
+
+
+@pytest.fixture(scope="module")
+def room(short_room):
+    return pipeline.run_slam(load_run(short_room), use_frames=False, filter_kwargs=dict(pipeline.ROOM_FILTER))
 
 
 def read_tum(path):
@@ -93,9 +100,9 @@ def test_export_files_refuse_mismatched_or_non_finite_arrays():
                             np.full((2, 2), np.nan))
 
 
-def test_run_export_writes_the_folder_and_force_replaces_only_its_own(tmp_path, capfd):
+def test_run_export_writes_the_folder_and_force_replaces_only_its_own(tmp_path, capfd, short_room):
     out, folder, js = tmp_path / "out", tmp_path / "exp", tmp_path / "s.json"
-    argv = ["run", "--observations", "--no-progress", "--out", str(out), "--json", str(js), "--export", str(folder)]
+    argv = ["run", str(short_room), "--observations", "--no-progress", "--out", str(out), "--json", str(js), "--export", str(folder)]
     assert main(argv) == 0
     assert "export:" in capfd.readouterr().out
     assert sorted(p.name for p in folder.iterdir()) == sorted((*export.FILES, atomic.MANIFEST))
@@ -139,8 +146,8 @@ def test_a_failed_export_puts_the_figure_and_json_back(room, tmp_path, monkeypat
     assert not fig.exists() and js.read_text() == "old" and not (tmp_path / "exp").exists()
 
 
-def test_id_free_association_judges_each_true_marker_s_representative():
-    result = pipeline.run_slam(load_run(), use_frames=False, filter_kwargs=dict(pipeline.ROOM_FILTER),
+def test_id_free_association_judges_each_true_marker_s_representative(short_room):
+    result = pipeline.run_slam(load_run(short_room), use_frames=False, filter_kwargs=dict(pipeline.ROOM_FILTER),
                                association=rules.make_association("jcbb"))
     s = report.summarize(result)
     assert s["components_undefined"] == {} and s["map_shape_dof"] == 2 * s["markers_mapped"] - 3
