@@ -31,11 +31,14 @@ def normalise(line: str) -> str:
 
 
 def trivial(norm: str) -> bool:
-    """Whether a normalised line is too common to be an answer (a keyword, a bracket, ``return x, y``, a
-    comment, fewer than eight letters or digits)."""
-    if not norm or norm.startswith("#") or norm in _KEYWORDS:
+    """Whether a normalised line is too common to be an answer: a keyword, a bracket, ``return x, y``, a
+    comment, an import, a loop's or a condition's head, or under 20 characters besides spaces
+    (``n = mean.size``, ``out = cov.copy()``)."""
+    if not norm or norm.startswith("#") or norm in _KEYWORDS or norm.startswith(("import ", "from ")):
         return True
-    if len(re.sub(r"[\W_]", "", norm)) < 8 or re.fullmatch(r"[\W_]*", norm):
+    if re.match(r"(for|while|if|elif|with|try|except|def|class)\b.*:$", norm):
+        return True
+    if len(norm.replace(" ", "")) < 20 or re.fullmatch(r"[\W_]*", norm):
         return True
     return bool(_BARE.fullmatch(norm)) and "=" not in norm and "(" not in norm
 

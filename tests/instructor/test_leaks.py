@@ -116,6 +116,8 @@ def test_a_safe_link_inside_the_tree_is_kept(instructor, tmp_path):
 
 @pytest.mark.parametrize("line, is_trivial", [("return x", True), ("    pass", True), ("])", True),
                                                ("return z_hat, H_nu", True), ("# a comment", True),
+                                               ("from ekfslam_edu.exercises import ExerciseFailed", True),
+                                               ("for _ in range(3):", True), ("n = mean.size", True),
                                                ("q = float(delta @ delta)", False),
                                                ("return np.array([r, phi]), H", False)])
 def test_trivial_lines_are_the_ones_that_carry_no_answer(line, is_trivial):
