@@ -242,8 +242,11 @@ def grade_learner(spec: dict) -> list[dict]:
             elif e["function"] in stubs:
                 got = ("not solved", f"not solved yet — {e['function']} still raises NotImplementedError")
             else:
-                with tempfile.TemporaryDirectory(prefix="grade-") as tmp:
-                    got = grade_exercise(e, path.parent, path.name, spec, Path(tmp))
+                try:
+                    with tempfile.TemporaryDirectory(prefix="grade-") as tmp:
+                        got = grade_exercise(e, path.parent, path.name, spec, Path(tmp))
+                except (OSError, ValueError) as exc:      # an unreadable file of the learner's: this exercise only
+                    got = ("error", f"the learner's folder could not be copied: {' '.join(str(exc).split())[:200]}")
             rows.append({"notebook": item["name"], "exercise": e["exercise"], "status": got[0], "detail": got[1]})
     return rows
 

@@ -304,3 +304,18 @@ def test_named_tuples_and_sympy_cross_as_data_and_nothing_else_is_rebuilt():
     for forged in ({"$sy": ["__import__", "os"]}, {"$sy": ["Symbol", 1]}, {"$sy": ["Float", "1+__import__"]}):
         with pytest.raises(wire.WireError):
             endpoint.decode(forged)
+
+
+def test_an_unreadable_file_in_the_folder_costs_that_learner_one_exercise_and_says_so(tmp_path, monkeypatch):
+    from ekfslam_edu.instructor import grade_notebook
+    folder = tmp_path / "learner"
+    write_nb(folder / "04_a.ipynb", IMPORTS, "def my_observe(pose, landmark):\n    return 1" + CHECK)
+
+    def unreadable(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(folder / "secret.bin"))
+    monkeypatch.setattr(grade_notebook, "copy_learner", unreadable)
+    spec = {"notebooks": [{"name": "04_a.ipynb", "path": str(folder / "04_a.ipynb"),
+                           "exercises": [{"function": "my_observe", "module": "ch04_update", "check": "check_observe",
+                                          "exercise": "observe"}]}], "timeout": 30, "seed": 1, "isolation": LEVEL}
+    (row,) = grade_notebook.grade_learner(spec)
+    assert row["status"] == "error" and "could not be copied" in row["detail"] and "secret.bin" in row["detail"]
