@@ -20,9 +20,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from ekfslam_edu.models import motion
 
 BIAS_NAMES = ("range_offset", "range_scale", "bearing_offset", "bearing_scale", "left_scale", "right_scale")
 SENSOR_ROWS = slice(3, 7)                  # the sensor's four bias rows; the wheels' two follow (rows 7-8)
@@ -84,6 +87,28 @@ def debias(z: ArrayLike, bias: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     rc, pc = (z[0] - o) / (1.0 + s), (z[1] - beta) / (1.0 + s_phi)
     return np.array([rc, pc]), np.array([[-1.0 / (1.0 + s), -rc / (1.0 + s), 0.0, 0.0],
                                          [0.0, 0.0, -1.0 / (1.0 + s_phi), -pc / (1.0 + s_phi)]])
+
+
+def predict_with_wheel_scales(mu: np.ndarray, P: np.ndarray, n: int, ds_l: float, ds_r: float, dt: float | None,
+                              wheelbase: float, linearisation: Any, odometry: Any) -> bool:
+    """eq. 5-8 with the wheels' scale biases in place on ``mu``, ``P[:n, :n]``: eq. 1 on ``(1 + s) Δs``, eq. 6 with
+    their columns (:func:`add_wheel_scales`). ``False``, and nothing changed, if the new state is not finite."""
+    dl, dr = ds_l * (1.0 + mu[7]), ds_r * (1.0 + mu[8])
+    with np.errstate(over="ignore", invalid="ignore"):
+        new_pose, G_xi, G_u = motion.odometry_step_unchecked(mu[:3], dl, dr, wheelbase)
+        G_xi = linearisation.motion_jacobian(new_pose, G_xi)
+        sigma_u = odometry.cov_unchecked(dl, dr, dt)
+        robot = G_xi @ P[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T           # eq. 6, robot block
+        cross = G_xi @ P[:3, 3:n]                                            # eq. 6, robot-map block
+    if not all(np.isfinite(a).all() for a in (new_pose, robot, cross)):
+        return False
+    A, P_ss = P[:3, WHEEL_ROWS].copy(), P[WHEEL_ROWS, WHEEL_ROWS].copy()
+    mu[:3] = new_pose
+    P[:3, :3] = 0.5 * (robot + robot.T)
+    P[:3, 3:n] = cross
+    P[3:n, :3] = cross.T
+    add_wheel_scales(P, n, G_xi, G_u * np.array([ds_l, ds_r]), A, P_ss)
+    return True
 
 
 def add_wheel_scales(P: np.ndarray, n: int, G_xi: np.ndarray, G_s: np.ndarray, A: np.ndarray,

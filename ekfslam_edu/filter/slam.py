@@ -206,7 +206,9 @@ class EKFSLAM(StateStore):
         ds_l, ds_r = finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r")
         dt = None if dt is None else nonnegative_scalar(dt, "dt")
         if self.bias_block is not None and self.bias_block.has_wheels:
-            self._predict_with_wheel_scales(ds_l, ds_r, dt)
+            if not biases.predict_with_wheel_scales(self._mu, self._cov, self._n, ds_l, ds_r, dt, self.wheelbase,
+                                                     self.linearisation, self.odometry):
+                self._refuse_prediction(ds_l, ds_r)
         else:
             self._predict_blocks(ds_l, ds_r, dt)
         self.linearisation.predicted(self._mu[:3])
@@ -238,38 +240,24 @@ class EKFSLAM(StateStore):
         if not math.isfinite(x + y + th + r00 + r01 + r02 + r11 + r12 + r22 + g0 + g1):   # a finite sum: all finite
             self._refuse_prediction(ds_l, ds_r, x, y, th, r00, r01, r02, r11, r12, r22, g0, g1)
         if n > 3:                                                   # eq. 6, robot-map block
-            buf, g = self._cross_buffer[:, :n - 3], self._g
+            views = self._cross_views
+            if views is None or views[0] != n or views[1] is not P:  # the views change only as the state grows
+                buf = self._cross_buffer[:, :n - 3]
+                views = self._cross_views = (n, P, buf, buf.T, P[2, 3:n], P[:2, 3:n], P[3:n, :2])
+            _, _, buf, buf_t, heading_row, top, left = views
+            g = self._g
             g[0, 0], g[1, 0] = g0, g1
             with np.errstate(over="ignore", invalid="ignore"):
-                np.multiply(g, P[2, 3:n], out=buf)
-                buf += P[:2, 3:n]
+                np.multiply(g, heading_row, out=buf)
+                buf += top
                 total = np.add.reduce(buf, axis=None)
             if not math.isfinite(total):                        # a finite sum: all finite (else look at each)
                 self._refuse_prediction(ds_l, ds_r, *buf.ravel().tolist())
-            P[:2, 3:n] = buf
-            P[3:n, :2] = buf.T
+            top[...] = buf
+            left[...] = buf_t
         mu[0], mu[1], mu[2] = x, y, th
         P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2] = r00, r01, r02, r11, r12, r22
         P[1, 0], P[2, 0], P[2, 1] = r01, r02, r12
-
-    def _predict_with_wheel_scales(self, ds_l: float, ds_r: float, dt: float | None) -> None:
-        """eq. 5-8 with the wheels' scale biases: eq. 1 on ``(1 + s) Δs``, eq. 6 with their columns."""
-        n, P, mu = self._n, self._cov, self._mu
-        dl, dr = ds_l * (1.0 + mu[7]), ds_r * (1.0 + mu[8])
-        with np.errstate(over="ignore", invalid="ignore"):
-            new_pose, G_xi, G_u = motion.odometry_step_unchecked(mu[:3], dl, dr, self.wheelbase)
-            G_xi = self.linearisation.motion_jacobian(new_pose, G_xi)
-            sigma_u = self.odometry.cov_unchecked(dl, dr, dt)
-            robot = G_xi @ P[:3, :3] @ G_xi.T + G_u @ sigma_u @ G_u.T           # eq. 6, robot block
-            cross = G_xi @ P[:3, 3:n]                                            # eq. 6, robot-map block
-        if not _finite(new_pose, robot, cross):
-            self._refuse_prediction(ds_l, ds_r)
-        A, P_ss = P[:3, biases.WHEEL_ROWS].copy(), P[biases.WHEEL_ROWS, biases.WHEEL_ROWS].copy()
-        mu[:3] = new_pose
-        P[:3, :3] = 0.5 * (robot + robot.T)
-        P[:3, 3:n] = cross
-        P[3:n, :3] = cross.T
-        biases.add_wheel_scales(P, n, G_xi, G_u * np.array([ds_l, ds_r]), A, P_ss)
 
     # ------------------------------------------------------------ update / augmentation
     def refusal(self, r: float, phi: float, new: bool = True) -> tuple[str, str] | None:

@@ -38,7 +38,11 @@ class StateStore:
         self._slots: dict[int, int] = {}   # marker id -> landmark slot (0, 1, …) in order first seen
         self._scratch = None                    # n x n work space, only for the Joseph form
         self._cross_buffer = np.empty((2, size))   # the prediction's new x, y rows of Σ_ξm
-        self._g = np.zeros((2, 1))                 # and G_ξ's heading column
+        self._g, self._cross_views = np.zeros((2, 1)), None   # G_ξ's heading column; the views (slam.py)
+
+    def __getstate__(self) -> dict:
+        # a copy (copy.deepcopy, pickle) rebuilds the prediction's views of its own Σ (numpy copies views apart)
+        return {**self.__dict__, "_cross_views": None}
 
     # ------------------------------------------------------------ read-only views (copies)
     @property
@@ -134,7 +138,7 @@ class StateStore:
             size = self._head + 2 * (size - self._head)
             mu, store = np.zeros(size), np.zeros(numerics.row_length(size) ** 2)
             mu[:n] = self._mu[:n]
-            self._mu, self._cross_buffer = mu, np.empty((2, size))
+            self._mu, self._cross_buffer, self._cross_views = mu, np.empty((2, size)), None
         self._cov = numerics.lay_out(store, self._cov, n, numerics.row_length(n + LANDMARK_DIM))
         self._store, self._scratch = store, None
 
