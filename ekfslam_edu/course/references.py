@@ -9,8 +9,8 @@ renumbered) to the dotted names of the package functions that compute its answer
   switch off, no reload that brings them back.
 
 :func:`refusing` and :class:`ReferenceRefused` remain for :func:`ekfslam_edu.exercises.call`, which catches
-them; nothing raises them any more. A name that does not resolve (a module renamed) is skipped; the tests
-require one that resolves per exercise.
+them; nothing raises them any more. Every name must resolve: tests/test_command_table.py fails on one that
+does not (a module renamed), rather than the sandbox skipping it.
 """
 
 from __future__ import annotations
@@ -49,19 +49,17 @@ REFERENCES: dict[str, tuple[str, ...]] = {
     "chi2_bounds": (_P + "evaluation.metrics.chi2_bounds",),
     "commands_to_wheels": (_P + "datasets.mrclam.wheel_displacements",),
     "mahalanobis": (_P + "association.compatibility.mahalanobis2",),
-    "nn_decision": (_P + "association.rules.decide", _P + "association.interface.decide"),
+    "nn_decision": (_P + "association.interface.decide",),
     "joint_test": (_P + "association.compatibility.MapPrediction.joint_nis",),
-    "refuse": (_P + "association.rules.NearestNeighbour.is_ambiguous",
-               _P + "association.interface.GeometricAssociation.is_ambiguous", _EX + "ch11_association_real.refuse_variant"),
+    "refuse": (_P + "association.interface.GeometricAssociation.is_ambiguous", _EX + "ch12_association_real.refuse_variant"),
     "quality_rule": (_P + "association.landmark_quality.LandmarkQuality.after_frame",
-                     _EX + "ch11_association_real.quality_variant"),
-    "jcbb": (_P + "association.jcbb.jcbb", _EX + "ch10_association.jcbb_variant"),
+                     _EX + "ch12_association_real.quality_variant"),
+    "jcbb": (_P + "association.jcbb.jcbb", _EX + "ch11_association.jcbb_variant"),
     "kf_1d_step": (_EX + "ch00_introduction.kalman_1d",),
     "odometry_factor": (_P + "smoothing.custom.odometry_error",),
     "capstone": (_P + "filter.slam.EKFSLAM.predict", _P + "filter.slam.EKFSLAM.update",
                  _P + "filter.textbook.TextbookEKFSLAM.predict", _P + "filter.textbook.TextbookEKFSLAM.update"),
-    "offset_edges": (_P + "vision.aruco.offset_edges", _P + "vision.edge_refinement.offset_edges",
-                     _P + "vision.edge_refinement.offset_edges_many"),
+    "offset_edges": (_P + "vision.edge_refinement.offset_edges", _P + "vision.edge_refinement.offset_edges_many"),
 }
 
 
