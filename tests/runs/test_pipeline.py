@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from room_prefix import room_prefix
 
 from ekfslam_edu.runs import commands, pipeline
 from ekfslam_edu.runs import report
@@ -19,6 +20,12 @@ def run():
 @pytest.fixture(scope="module")
 def result(run):
     return pipeline.run_slam(run, use_frames=False)
+
+
+@pytest.fixture(scope="module")
+def short_room(tmp_path_factory):
+    """The room run's first 30 s, for what a command's options do rather than what the whole run reaches."""
+    return room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0)
 
 
 def test_targets_from_observations(run, result):
@@ -164,14 +171,14 @@ def test_an_unusable_observation_mid_run_is_dropped_and_counted(result):
     assert "1 refused (too close for a new landmark)" in report.format_summary(s)
 
 
-def test_without_ids_the_summary_gives_the_sensor_limit_and_the_options_reach_the_rule(tmp_path):
+def test_without_ids_the_summary_gives_the_sensor_limit_and_the_options_reach_the_rule(tmp_path, short_room):
     """run --association nn scores the rule twice: on the filter's estimate and given the true pose and map
     (the sensor's limit); the rule's options come from the command line and are refused for known ids."""
     import json
     from ekfslam_edu.__main__ import main
     js = tmp_path / "s.json"
-    assert main(["run", "--observations", "--association", "nn", "--tentative", "--ambiguity-ratio", "off",
-                 "--json", str(js), "--out", str(tmp_path), "--no-progress"]) == 0
+    assert main(["run", str(short_room), "--observations", "--association", "nn", "--tentative", "--ambiguity-ratio",
+                 "off", "--json", str(js), "--out", str(tmp_path), "--no-progress"]) == 0
     s = json.loads(js.read_text())
     assert s["association"] == "nn"
     assert 0.9 < s["sensor_precision"] <= 1.0 and 0.9 < s["sensor_recall"] <= 1.0
