@@ -1,4 +1,4 @@
-"""Chapter 11's study of misread ids: known association on a room run whose ids are partly wrong."""
+"""Chapter 12's study of misread ids: known association on a room run whose ids are partly wrong."""
 
 from __future__ import annotations
 

@@ -283,7 +283,7 @@ def show_mistakes(*names: str) -> None:
 
 
 # ------------------------------------------------------------------ the learner's own filter, from 01-05
-#: the chapter checks of the filter's pieces, by dotted name (chapter 13 checks them again the same way)
+#: the chapter checks of the filter's pieces, by dotted name (chapter 14 checks them again the same way)
 PIECE_CHECKS = {"ch01_motion.check_odometry_step": ch01_motion.check_odometry_step,
                 "ch02_prediction.check_predict_covariance": ch02_prediction.check_predict_covariance,
                 "ch03_aruco.check_measurement_noise": ch03_aruco.check_measurement_noise,

@@ -1,4 +1,4 @@
-"""Association replayed over a run and scored against the truth: what chapters 10-11 and ``bench`` measure.
+"""Association replayed over a run and scored against the truth: what chapters 11-12 and ``bench`` measure.
 
 :func:`replay` drives a filter with an associator over a run's events (:func:`ekfslam_edu.runs.loop.drive`)
 and scores its decisions after the run (:func:`score_association`); :func:`sensor_limit` scores the same rule given the true pose and map (the sensor's

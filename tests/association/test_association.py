@@ -308,7 +308,7 @@ def test_exercise_checks_accept_the_solutions_and_name_the_mistakes():
     from scipy.stats import chi2
 
     from checking import fails
-    from ekfslam_edu.exercises import ch10_association as ex
+    from ekfslam_edu.exercises import ch11_association as ex
 
     def mahalanobis(z, z_hat, S):
         nu = z - z_hat
@@ -630,7 +630,7 @@ def test_tentative_and_crowd_parameters_are_checked():
 
 def test_refuse_exercise_accepts_the_solution_and_names_the_mistakes():
     from checking import fails
-    from ekfslam_edu.exercises import ch11_association_real as ex
+    from ekfslam_edu.exercises import ch12_association_real as ex
 
     def refuse(ll_row, d2_row, j, gate, ratio):
         rivals = [k for k in range(len(d2_row)) if k != j and d2_row[k] <= gate]

@@ -1,4 +1,4 @@
-"""The capstone's check (chapter 13): the learner's own EKF-SLAM against the package's, step by step.
+"""The capstone's check (chapter 14): the learner's own EKF-SLAM against the package's, step by step.
 
 The learner's pieces and class below are the notebook's solution; the wrong filters put one usual slip into
 it each, and the check must name the step where it first matters, the function and the piece.
@@ -10,7 +10,7 @@ import pytest
 from checking import fails
 from ekfslam_edu.course import capstone
 from ekfslam_edu.exercises import (ExerciseFailed, ReferenceGiven, ch01_motion, ch02_prediction, ch03_aruco,
-                                   ch04_update, ch05_initialization, ch13_capstone)
+                                   ch04_update, ch05_initialization, ch14_capstone)
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.filter.textbook import projection_F_i
 from ekfslam_edu.models import measurement
@@ -184,7 +184,7 @@ def test_the_seeded_stream_crosses_pi_and_has_a_step_that_does_not_move():
 
 # ------------------------------------------------------------------ the package-equivalent filter passes
 def test_the_learners_filter_assembled_from_their_pieces_passes(capsys):
-    assert ch13_capstone.check_capstone(MyEKFSLAM)
+    assert ch14_capstone.check_capstone(MyEKFSLAM)
     out = capsys.readouterr().out
     assert out.startswith("✓ MyEKFSLAM matches the package's EKFSLAM at all") and "across ±π" in out
 
@@ -206,13 +206,13 @@ def test_the_joseph_form_passes_too(capsys):
             self.mu = self.mu + K @ nu
             self.mu[2] = wrap_angle(self.mu[2])
             self.P = A @ self.P @ A.T + K @ Q @ K.T
-    assert ch13_capstone.check_capstone(Joseph)
+    assert ch14_capstone.check_capstone(Joseph)
 
 
 def test_the_learners_filter_agrees_with_the_package_on_the_room_run_start():
     run = capstone.room_stream()
     run.events = run.events[:3000]
-    sb = ch13_capstone.side_by_side(MyEKFSLAM, run)
+    sb = ch14_capstone.side_by_side(MyEKFSLAM, run)
     assert sb.steps > 1000 and sb.largest_gap <= 1 and len(sb.package.landmark_ids) >= 5
     t, mine, pkg = sb.poses()
     assert mine.shape == pkg.shape and np.abs(mine - pkg).max() < 1e-6
@@ -220,7 +220,7 @@ def test_the_learners_filter_agrees_with_the_package_on_the_room_run_start():
 
 def test_the_package_filter_is_refused_in_one_line():
     with pytest.raises(ReferenceGiven, match="EKFSLAM is the package's own filter"):
-        ch13_capstone.check_capstone(EKFSLAM)
+        ch14_capstone.check_capstone(EKFSLAM)
 
 
 # ------------------------------------------------------------------ the usual slips, named with their step and function
@@ -233,7 +233,7 @@ def test_a_transposed_H_crashes_at_the_first_update_and_the_message_says_shapes(
             z_hat, H_nu = my_observe(self.mu[:3], self.mu[i:i + 2])
             H = H_nu.T @ projection_F_i(self.mu.size, i)
             self.P = self.P - self.P @ H.T @ H @ self.P
-    fails(ch13_capstone.check_capstone, TransposedH, f"step {FIRST_UPDATE} ", "already mapped: TransposedH.update(",
+    fails(ch14_capstone.check_capstone, TransposedH, f"step {FIRST_UPDATE} ", "already mapped: TransposedH.update(",
           "raised ValueError", "H_ν is 2×5")
 
 
@@ -248,7 +248,7 @@ def test_a_transposed_H_nu_from_the_observation_piece_is_named_before_the_run(ca
             my_observe_transposed(self.mu[:3], self.mu[3:5])
             return super().update(marker_id, r, phi)
     capsys.readouterr()
-    fails(ch13_capstone.check_capstone, UsesIt, "UsesIt calls my_observe_transposed (ch04_update.check_observe): it "
+    fails(ch14_capstone.check_capstone, UsesIt, "UsesIt calls my_observe_transposed (ch04_update.check_observe): it "
           "fails that check", "H_ν is transposed", "fix that piece first")
 
 
@@ -261,7 +261,7 @@ def test_a_piece_never_checked_but_right_is_checked_again_and_accepted(capsys):
             if self.ids:
                 my_observe_pasted(self.mu[:3], self.mu[3:5])
             return super().update(marker_id, r, phi)
-    assert ch13_capstone.check_capstone(Pasted)
+    assert ch14_capstone.check_capstone(Pasted)
     assert "✓ Pasted matches" in capsys.readouterr().out
 
 
@@ -284,7 +284,7 @@ def test_the_seeded_drive_maps_at_least_twelve_markers_and_catches_a_slip_from_t
                 self.mu, self.P = my_update(self.mu, self.P, index, z, my_measurement_noise(r, z[1], *self.noise))
                 return None
             return super().update(marker_id, r, phi)
-    fails(ch13_capstone.check_capstone, SixSlots, "already mapped")
+    fails(ch14_capstone.check_capstone, SixSlots, "already mapped")
 
 
 def _checked(check, func) -> bool:
@@ -310,7 +310,7 @@ def test_sigma_times_I_minus_KH_is_named_at_the_first_update():
             self.mu = self.mu + K @ nu
             self.mu[2] = wrap_angle(self.mu[2])
             self.P = self.P @ (np.eye(self.mu.size) - K @ H)
-    fails(ch13_capstone.check_capstone, GainOnTheRight, f"step {FIRST_UPDATE} ", "in update, in the EKF update",
+    fails(ch14_capstone.check_capstone, GainOnTheRight, f"step {FIRST_UPDATE} ", "in update, in the EKF update",
           "you computed Σ (I − K H)", "differ by up to")
 
 
@@ -323,7 +323,7 @@ def test_a_missing_cross_covariance_is_named_at_the_first_landmark_seen_from_an_
                 n = self.mu.size - 2
                 self.P[n:, :n] = 0.0
                 self.P[:n, n:] = 0.0
-    fails(ch13_capstone.check_capstone, NoCross, f"step {FIRST_CORRELATED_AUGMENT} ", "in update, in the augmentation",
+    fails(ch14_capstone.check_capstone, NoCross, f"step {FIRST_CORRELATED_AUGMENT} ", "in update, in the augmentation",
           "the cross-covariance Σ_mx is missing")
 
 
@@ -341,7 +341,7 @@ def test_an_unwrapped_bearing_innovation_is_named_where_an_innovation_crosses_pi
             self.mu = self.mu + K @ (z - z_hat)
             self.mu[2] = wrap_angle(self.mu[2])
             self.P = (np.eye(self.mu.size) - K @ H) @ self.P
-    fails(ch13_capstone.check_capstone, Unwrapped, f"step {WRAP} ", "in update, in the EKF update",
+    fails(ch14_capstone.check_capstone, Unwrapped, f"step {WRAP} ", "in update, in the EKF update",
           "the bearing innovation φ − φ̂ was not wrapped")
 
 
@@ -360,7 +360,7 @@ def test_prediction_slips_are_named_in_predict(name, predict, fragments):
             P[:3, 3:], P[3:, :3] = self.P[:3, 3:], self.P[3:, :3]
         self.mu[:3], self.P = pose, P
     cls = type("Slip", (MyEKFSLAM,), {"predict": predict if callable(predict) else wrong})
-    msg = fails(ch13_capstone.check_capstone, cls, "in predict (eq. 5-8)", *fragments)
+    msg = fails(ch14_capstone.check_capstone, cls, "in predict (eq. 5-8)", *fragments)
     assert msg.startswith("on the seeded circle, step ")
 
 
@@ -370,7 +370,7 @@ def test_a_marker_added_twice_and_Q_at_the_prediction_are_named():
             z = np.array([r, wrap_angle(phi)])
             self.mu, self.P = my_augment(self.mu, self.P, z[0], z[1], my_measurement_noise(r, z[1], *self.noise))
             self.ids.append(marker_id)
-    fails(ch13_capstone.check_capstone, Twice, f"step {FIRST_UPDATE} ", "is already mapped", "added it again")
+    fails(ch14_capstone.check_capstone, Twice, f"step {FIRST_UPDATE} ", "is already mapped", "added it again")
 
     class QAtPrediction(MyEKFSLAM):
         def update(self, marker_id, r, phi):
@@ -380,7 +380,7 @@ def test_a_marker_added_twice_and_Q_at_the_prediction_are_named():
             z_hat, _ = my_observe(self.mu[:3], self.mu[i:i + 2])
             Q = my_measurement_noise(z_hat[0], z_hat[1], *self.noise)
             self.mu, self.P = my_update(self.mu, self.P, i, np.array([r, wrap_angle(phi)]), Q)
-    fails(ch13_capstone.check_capstone, QAtPrediction, f"step {FIRST_UPDATE} ", "Q was evaluated at the predicted ẑ")
+    fails(ch14_capstone.check_capstone, QAtPrediction, f"step {FIRST_UPDATE} ", "Q was evaluated at the predicted ẑ")
 
 
 # ------------------------------------------------------------------ stubs: which piece is missing
@@ -388,7 +388,7 @@ def test_a_stub_method_says_so_and_names_the_pieces_not_passed(capsys):
     class Stub(MyEKFSLAM):
         def update(self, marker_id, r, phi):
             raise NotImplementedError("your code here")
-    assert not ch13_capstone.check_capstone(Stub)
+    assert not ch14_capstone.check_capstone(Stub)
     out = capsys.readouterr().out
     assert out.startswith("not solved yet — Stub.update still raises NotImplementedError"), out
 
@@ -400,7 +400,7 @@ def test_the_student_edition_stub_names_the_pieces_not_passed_yet(capsys):
          "    def update(self, marker_id, r, phi):\n        raise NotImplementedError('your code here')\n", namespace)
     assert not ch04_update.check_observe(namespace["my_observe"])
     capsys.readouterr()
-    assert not ch13_capstone.check_capstone(namespace["Student"])
+    assert not ch14_capstone.check_capstone(namespace["Student"])
     out = capsys.readouterr().out
     assert out.startswith("not solved yet — Student.update still raises NotImplementedError; and my_observe "
                           "(ch04_update.check_observe): it has not passed that check"), out
@@ -417,15 +417,15 @@ def test_a_piece_that_is_still_a_stub_is_named(capsys):
                 return my_augment_stub(self.mu, self.P, r, phi, None)
             return super().update(marker_id, r, phi)
     capsys.readouterr()
-    assert not ch13_capstone.check_capstone(CallsStub)
+    assert not ch14_capstone.check_capstone(CallsStub)
     out = capsys.readouterr().out
     assert "not solved yet — CallsStub calls my_augment_stub (ch05_initialization.check_augment): it has not passed" in out, out
 
 
 def test_show_mistakes_names_each_slip(capsys):
-    ch13_capstone.show_mistakes()
+    ch14_capstone.show_mistakes()
     out = capsys.readouterr().out
-    for what in ch13_capstone.MISTAKES:
+    for what in ch14_capstone.MISTAKES:
         assert f"{what}:\n  step " in out or f"{what}:\n  on the seeded circle, step " in out, out
 
 
@@ -465,7 +465,7 @@ def _nan(self, new, r, phi):
     (_nan, ["your state holds NaN or inf"]),
 ])
 def test_augmentation_slips_are_named(change, fragments):
-    fails(ch13_capstone.check_capstone, _after_update(change), *fragments)
+    fails(ch14_capstone.check_capstone, _after_update(change), *fragments)
 
 
 def test_more_prediction_and_update_slips_are_named():
@@ -474,14 +474,14 @@ def test_more_prediction_and_update_slips_are_named():
             pose, G_xi, G_u = my_odometry_step(self.mu[:3], ds_l, ds_r, self.b)
             self.P = my_predict_covariance(self.P, G_xi.T, G_u, np.diag([(self.k * ds_l) ** 2, (self.k * ds_r) ** 2]))
             self.mu[:3] = pose
-    fails(ch13_capstone.check_capstone, GxiTransposed, "in predict", "the robot block used G_ξᵀ Σ_ξξ G_ξ")
+    fails(ch14_capstone.check_capstone, GxiTransposed, "in predict", "the robot block used G_ξᵀ Σ_ξξ G_ξ")
 
     class Unwrapped(MyEKFSLAM):
         def predict(self, ds_l, ds_r):
             theta = self.mu[2]
             super().predict(ds_l, ds_r)
             self.mu[2] = theta + (ds_r - ds_l) / self.b
-    fails(ch13_capstone.check_capstone, Unwrapped, "in predict", "the new heading is not wrapped", "differ by up to 6.28")
+    fails(ch14_capstone.check_capstone, Unwrapped, "in predict", "the new heading is not wrapped", "differ by up to 6.28")
 
     class FirstRows(MyEKFSLAM):
         def update(self, marker_id, r, phi):
@@ -490,20 +490,20 @@ def test_more_prediction_and_update_slips_are_named():
                 self.mu, self.P = my_update(self.mu, self.P, 3, z, my_measurement_noise(r, z[1], *self.noise))
             else:
                 super().update(marker_id, r, phi)
-    fails(ch13_capstone.check_capstone, FirstRows, "in update, in the EKF update", "you updated the rows of marker")
+    fails(ch14_capstone.check_capstone, FirstRows, "in update, in the EKF update", "you updated the rows of marker")
 
 
 def test_the_quick_comparison_of_a_long_run_still_names_the_step_where_they_part():
     stream = capstone.seeded_events()
-    assert ch13_capstone.side_by_side(MyEKFSLAM, stream, every_step=False).largest_gap <= 1
+    assert ch14_capstone.side_by_side(MyEKFSLAM, stream, every_step=False).largest_gap <= 1
 
     class Inflated(MyEKFSLAM):
         def update(self, marker_id, r, phi):
             super().update(marker_id, r, phi)
             if len(self.ids) > 1:
                 self.P = 0.5 * (self.P + self.P.T) * (1 + 1e-3)
-    quick = fails(lambda cls: ch13_capstone.side_by_side(cls, stream, every_step=False), Inflated, "step ")
-    assert quick == str(pytest.raises(ExerciseFailed, ch13_capstone.side_by_side, Inflated, stream).value)
+    quick = fails(lambda cls: ch14_capstone.side_by_side(cls, stream, every_step=False), Inflated, "step ")
+    assert quick == str(pytest.raises(ExerciseFailed, ch14_capstone.side_by_side, Inflated, stream).value)
 
 
 def test_when_the_pieces_are_right_the_message_points_at_the_assembly():
@@ -511,7 +511,7 @@ def test_when_the_pieces_are_right_the_message_points_at_the_assembly():
         def predict(self, ds_l, ds_r):
             self.mu[:3], G_xi, G_u = my_odometry_step(self.mu[:3], ds_l, ds_r, self.b)
             self.P = my_predict_covariance(self.P, G_xi, G_u, np.diag([abs(self.k * ds_l), abs(self.k * ds_r)]))
-    fails(ch13_capstone.check_capstone, SigmaAsStd, "Σ_u holds standard deviations",
+    fails(ch14_capstone.check_capstone, SigmaAsStd, "Σ_u holds standard deviations",
           "Your my_odometry_step and my_predict_covariance", "give the package's result: the slip is in how "
           "SigmaAsStd.predict calls them")
 
@@ -522,6 +522,6 @@ def test_when_the_pieces_are_right_the_message_points_at_the_assembly():
             Q = my_measurement_noise(r, phi, *self.noise)
             self.mu, self.P = my_augment(self.mu, self.P, r, np.degrees(phi), Q)
             self.ids.append(marker_id)
-    msg = fails(ch13_capstone.check_capstone, Degrees, "step 1 ", "in the augmentation", "m = g(ξ, z) (eq. 17)",
+    msg = fails(ch14_capstone.check_capstone, Degrees, "step 1 ", "in the augmentation", "m = g(ξ, z) (eq. 17)",
                 "Your my_augment, given r, φ and Q", "gives the package's result: the slip is in how Degrees.update")
     assert "at (m_" in msg                       # the entry is named in the whole state, not in the block

@@ -1,4 +1,4 @@
-"""Chapters 10 and 11's multi-line exercises: the JCBB search and the landmark-quality rule."""
+"""Chapters 11 and 12's multi-line exercises: the JCBB search and the landmark-quality rule."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ from ekfslam_edu.association import rules as A
 from ekfslam_edu.runs import events as EV
 from ekfslam_edu.runs import replay as RP
 from ekfslam_edu.datasets import room
-from ekfslam_edu.exercises import ch10_association, ch11_association_real
+from ekfslam_edu.exercises import ch11_association, ch12_association_real
 from ekfslam_edu.filter.slam import EKFSLAM
 
 
@@ -47,31 +47,31 @@ search = make_search()
 def test_jcbb_refuses_an_exhaustive_search_and_chi2_of_two_for_every_size():
     """Both used to pass: the frames were small enough for any search, and no hypothesis's joint D² fell between
     χ²(2) and χ²(2k)."""
-    fails(ch10_association.check_jcbb, make_search(bounded=False), "ten landmarks", "exhaustive search",
+    fails(ch11_association.check_jcbb, make_search(bounded=False), "ten landmarks", "exhaustive search",
           "the bound is missing")
-    fails(ch10_association.check_jcbb, make_search(limit_of_one_pairing=True), "ten landmarks",
+    fails(ch11_association.check_jcbb, make_search(limit_of_one_pairing=True), "ten landmarks",
           "compared with limits[1] = χ²(2)", "χ²(2k), limits[k]")
 
 
 def test_jcbb_search_passes_and_each_slip_is_named():
-    assert ch10_association.check_jcbb(search)
-    for slip, why in ch10_association.SEARCH_SLIPS.items():
+    assert ch11_association.check_jcbb(search)
+    for slip, why in ch11_association.SEARCH_SLIPS.items():
         def slipped(d2, gate, joint_nis, limits, slip=slip):
-            return ch10_association.jcbb_variant(d2, gate, joint_nis, limits, slip)
-        fails(ch10_association.check_jcbb, slipped, why[:40])
+            return ch11_association.jcbb_variant(d2, gate, joint_nis, limits, slip)
+        fails(ch11_association.check_jcbb, slipped, why[:40])
 
 
 def test_the_slip_variants_are_never_the_answer():
     with pytest.raises(TypeError):
-        ch10_association.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2])
+        ch11_association.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2])
     with pytest.raises(ValueError, match="slip"):
-        ch11_association_real.quality_variant({}, [], [], 0, 5, 3, None)
+        ch12_association_real.quality_variant({}, [], [], 0, 5, 3, None)
 
 
 def test_jcbb_cases_make_nearest_neighbour_fail():
-    name, pred, z, Q = ch10_association.jcbb_cases()[0]
+    name, pred, z, Q = ch11_association.jcbb_cases()[0]
     d2 = pred.mahalanobis(z, Q)
-    assert np.argmin(d2[0]) == 1 and ch10_association.package_jcbb(pred, z, Q, 9.21, 0.99)[0] == [0, 1]
+    assert np.argmin(d2[0]) == 1 and ch11_association.package_jcbb(pred, z, Q, 9.21, 0.99)[0] == [0, 1]
 
 
 def rule(provisional, created, observed, frame, window, min_observations):
@@ -90,18 +90,18 @@ def rule(provisional, created, observed, frame, window, min_observations):
 
 
 def test_quality_rule_passes_and_each_slip_is_named():
-    assert ch11_association_real.check_quality_rule(rule)
-    for slip, why in ch11_association_real.QUALITY_SLIPS.items():
+    assert ch12_association_real.check_quality_rule(rule)
+    for slip, why in ch12_association_real.QUALITY_SLIPS.items():
         def slipped(p, cr, ob, f, w, m, slip=slip):
-            return ch11_association_real.quality_variant(p, cr, ob, f, w, m, slip)
-        fails(ch11_association_real.check_quality_rule, slipped, why[:40])
+            return ch12_association_real.quality_variant(p, cr, ob, f, w, m, slip)
+        fails(ch12_association_real.check_quality_rule, slipped, why[:40])
 
 
 @pytest.mark.slow
 def test_learner_quality_reproduces_the_package_rule_on_the_room_run():
     run = room.load_run()
     make = lambda: EKFSLAM(pose=np.array(run.truth_poses[0], float), wheelbase=run.wheelbase, **run.noise)  # noqa: E731
-    mine = RP.evaluate(make(), A.NearestNeighbour(0.999, alpha=2.0, quality=ch11_association_real.LearnerQuality(rule)),
+    mine = RP.evaluate(make(), A.NearestNeighbour(0.999, alpha=2.0, quality=ch12_association_real.LearnerQuality(rule)),
                        EV.room_events(run), run.markers)
     ref = RP.evaluate(make(), A.NearestNeighbour(0.999, alpha=2.0), EV.room_events(run), run.markers)
     assert mine["spurious_landmarks"] == ref["spurious_landmarks"]
@@ -112,4 +112,4 @@ def test_refuse_with_ratio_instead_of_its_log_is_named():
     def with_ratio(ll_row, d2_row, j, gate, ratio):
         rivals = [k for k in range(len(d2_row)) if k != j and d2_row[k] <= gate]
         return bool(rivals) and ll_row[j] - max(ll_row[k] for k in rivals) < ratio
-    fails(ch11_association_real.check_refuse, with_ratio, "ln λ")
+    fails(ch12_association_real.check_refuse, with_ratio, "ln λ")

@@ -3,7 +3,7 @@
 import numpy as np
 
 from ekfslam_edu.course import capstone
-from ekfslam_edu.exercises import ch06_full_slam, ch13_capstone
+from ekfslam_edu.exercises import ch06_full_slam, ch14_capstone
 from ekfslam_edu.models import measurement, motion
 
 
@@ -11,7 +11,7 @@ def test_with_no_pieces_every_piece_is_the_package_s_and_the_filter_matches_the_
     cls, whose = ch06_full_slam.own_filter({})
     assert set(whose) == {name for name, _, _ in ch06_full_slam.OWN_PIECES}
     assert all(who.startswith("the package's — not defined") for who in whose.values()), whose
-    sb = ch13_capstone.side_by_side(cls, capstone.seeded_events())
+    sb = ch14_capstone.side_by_side(cls, capstone.seeded_events())
     assert sb.largest_gap <= 1 and len(sb.package.landmark_ids) >= 12
 
 
@@ -32,6 +32,6 @@ def test_a_passing_piece_is_used_a_stub_and_a_failing_piece_are_not_and_each_say
     assert whose["my_measurement_noise"].startswith("the package's — it fails that check:"), whose
     assert cls.pieces["my_odometry_step"] is my_odometry_step
     assert cls.pieces["my_update"] is not my_update and cls.pieces["my_measurement_noise"] is not my_measurement_noise
-    sb = ch13_capstone.side_by_side(cls, capstone.seeded_events())
+    sb = ch14_capstone.side_by_side(cls, capstone.seeded_events())
     assert sb.largest_gap <= 1
     assert np.isfinite(sb.mine.cov).all()

@@ -166,14 +166,14 @@ def test_detect_markers_uses_the_edge_offset(yml):
 
 
 def test_chapter12_checks_accept_the_answers_and_explain_wrong_ones():
-    from ekfslam_edu.exercises import ExerciseFailed, ch12_calibration
-    assert ch12_calibration.check_range_ratio(lambda s, d: s / (s + 2 * d))
-    assert ch12_calibration.check_offset_edges(lambda c, d: offset_edges(c, d))
+    from ekfslam_edu.exercises import ExerciseFailed, ch13_calibration
+    assert ch13_calibration.check_range_ratio(lambda s, d: s / (s + 2 * d))
+    assert ch13_calibration.check_offset_edges(lambda c, d: offset_edges(c, d))
     with pytest.raises(ExerciseFailed, match="2δ, not δ"):
-        ch12_calibration.check_range_ratio(lambda s, d: s / (s + d))
+        ch13_calibration.check_range_ratio(lambda s, d: s / (s + d))
     with pytest.raises(ExerciseFailed, match="normals point inwards"):
-        ch12_calibration.check_offset_edges(lambda c, d: offset_edges(c, -d))
-    assert len(ch12_calibration.HINTS["offset_edges"]) >= 3
+        ch13_calibration.check_offset_edges(lambda c, d: offset_edges(c, -d))
+    assert len(ch13_calibration.HINTS["offset_edges"]) >= 3
 
 
 @pytest.mark.parametrize("image", [np.full((6, 5), 0.8), np.full((6, 5, 3), 0.8, np.float32),

@@ -1,4 +1,4 @@
-"""Checks for notebook 12 (camera calibration, the digital twin, the small-marker range bias).
+"""Checks for notebook 13 (camera calibration, the digital twin, the small-marker range bias).
 
 Exercises:
 

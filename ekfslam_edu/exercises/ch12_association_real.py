@@ -1,4 +1,4 @@
-"""Checks for notebook 11 (association on real data: refusal, tentative landmarks, the quality rule).
+"""Checks for notebook 12 (association on real data: refusal, tentative landmarks, the quality rule).
 
 Exercises:
 

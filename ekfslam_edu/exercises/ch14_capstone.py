@@ -1,4 +1,4 @@
-"""Checks for notebook 13 (the capstone: the learner's own EKF-SLAM, assembled from chapters 01-05).
+"""Checks for notebook 14 (the capstone: the learner's own EKF-SLAM, assembled from chapters 01-05).
 
 The learner writes a class (``MyEKFSLAM``) with the public face of :class:`ekfslam_edu.filter.slam.EKFSLAM`
 — ``MyEKFSLAM(pose=…, wheelbase=…, k=…, k_r=…, k_phi=…, sigma_r_min=…, sigma_phi_min=…)``, ``predict(ds_l,

@@ -1,4 +1,4 @@
-"""Checks for notebook 10 (data association: gating, nearest neighbour, JCBB).
+"""Checks for notebook 11 (data association: gating, nearest neighbour, JCBB).
 
 Exercises:
 
