@@ -73,6 +73,7 @@ def test_joseph_form_equals_standard_form():
     assert np.array_equal(jos.cov, jos.cov.T)
 
 
+@pytest.mark.slow      # 3000 steps of 4 observations: the long run is what lets round-off pile up
 @pytest.mark.parametrize("joseph", [False, True])
 def test_covariance_stays_symmetric_and_psd_over_a_long_run(joseph):
     f = EKFSLAM(**PARAMS, joseph=joseph)

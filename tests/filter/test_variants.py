@@ -182,6 +182,7 @@ def test_fej_jacobians_are_the_model_jacobians_at_the_first_estimates():
     jacobians.assert_jacobian(g, fej.jacobian_at_first_estimates(mid), x0, "FEJ H_ν", angle_outputs=[1])
 
 
+@pytest.mark.slow      # 3000 steps of 4 observations: the long run is what lets round-off pile up
 @pytest.mark.parametrize("name", ["invariant", "fej"])
 def test_variant_covariance_stays_symmetric_psd_over_a_long_run(name):
     f = variant(lin.BY_NAME[name])
