@@ -124,9 +124,6 @@ def enter(config: dict) -> None:
             os.symlink(os.readlink(p), root / system.lstrip("/"))
         elif p.is_dir():
             _bind(p, root, system)
-    for prefix in {sys.base_prefix, sys.prefix}:
-        if not prefix.startswith(("/usr/", "/bin/", "/lib")):
-            _bind(Path(prefix), root, prefix)
     _bind(Path(config["package"]) / "ekfslam_edu", root, "/pkg/ekfslam_edu")
     if (Path(config["package"]) / "data").exists():
         _bind((Path(config["package"]) / "data").resolve(), root, "/pkg/data")
@@ -134,6 +131,10 @@ def enter(config: dict) -> None:
     for d in ("tmp", "proc", "dev", "old"):
         (root / d).mkdir(exist_ok=True)
     _mount("tmpfs", root / "tmp", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
+    # Python after the private /tmp, so that an interpreter or venv under /tmp (a CI clone) is not hidden by it
+    for prefix in sorted({sys.base_prefix, sys.prefix}):
+        if not prefix.startswith(("/usr/", "/bin/", "/lib")):
+            _bind(Path(prefix), root, prefix)
     _mount("proc", root / "proc", "proc", MS_NOSUID | MS_NODEV)
     _mount("tmpfs", root / "dev", "tmpfs", MS_NOSUID, "size=1m,mode=755")
     for dev in ("null", "zero", "urandom", "random"):
