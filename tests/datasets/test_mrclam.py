@@ -376,13 +376,15 @@ def test_range_scale_recovers_a_known_scale_bias(ds):
 
 
 # ------------------------------------------------------------------ systematic errors (calibration)
-@pytest.mark.parametrize("offset,scale,model", [(-0.06, 0.012, "offset_scale"), (-0.06, 0.0, "offset"),
-                                                (0.0, 0.0, "none")])
-def test_bias_fit_recovers_known_offset_and_scale(offset, scale, model):
+# a 1.2 % scale within 0.002 needs 20 000 ranges (9 seeds in 10 at 20 000, 8 at 5000); 5000 are enough to find
+# no scale, or no bias, where there is none (10 seeds in 10)
+@pytest.mark.parametrize("offset,scale,model,n", [(-0.06, 0.012, "offset_scale", 20000), (-0.06, 0.0, "offset", 5000),
+                                                  (0.0, 0.0, "none", 5000)])
+def test_bias_fit_recovers_known_offset_and_scale(offset, scale, model, n):
     rng = np.random.default_rng(5)
-    r = rng.uniform(0.5, 6.0, 20000)
+    r = rng.uniform(0.5, 6.0, n)
     e = offset + scale * r + rng.normal(0, np.maximum(0.04 * r, 0.08))
-    e[:100] += 3.0                                                # a few gross outliers
+    e[:n // 200] += 3.0                                           # a few gross outliers (0.5 %)
     fit = mrclam_fit.fit_bias_model(r, e)
     assert fit["model"] == model
     assert fit["offset"] == pytest.approx(offset, abs=0.004) and fit["scale"] == pytest.approx(scale, abs=0.002)
