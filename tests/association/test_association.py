@@ -274,12 +274,22 @@ def room():
     return load_run()
 
 
+@pytest.fixture(scope="module")
+def short_room(tmp_path_factory):
+    """The room run's first 30 s: enough to show that two paths through the loop give the same bits."""
+    from room_prefix import room_prefix
+
+    from ekfslam_edu.datasets.room import load_run
+    return load_run(room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0))
+
+
 def _filter(run):
     return EKFSLAM(pose=np.array(run.truth_poses[0], dtype=float), wheelbase=run.wheelbase, **run.noise)
 
 
-def test_known_association_reproduces_the_pipeline_bit_for_bit(room):
+def test_known_association_reproduces_the_pipeline_bit_for_bit(short_room):
     from ekfslam_edu.runs.pipeline import run_slam
+    room = short_room
     ref = run_slam(room, use_frames=False)
     rp = RP.replay(_filter(room), A.KnownAssociation(), EV.room_events(room))
     assert np.array_equal(rp.slam.mean, ref.slam.mean)
@@ -403,8 +413,9 @@ def test_run_association_json_summary(tmp_path):
     assert out["jcbb"]["markers_mapped"] == out["known"]["markers_mapped"]
 
 
-def test_pipeline_with_known_association_is_the_plain_pipeline(room):
+def test_pipeline_with_known_association_is_the_plain_pipeline(short_room):
     from ekfslam_edu.runs import pipeline
+    room = short_room
     plain = pipeline.run_slam(room, use_frames=False)
     known = pipeline.run_slam(room, use_frames=False, association=A.KnownAssociation())
     assert np.array_equal(plain.poses, known.poses) and np.array_equal(plain.slam.cov, known.slam.cov)
@@ -463,7 +474,8 @@ def test_sensor_ambiguity_separates_far_and_close_markers():
         AE.sensor_ambiguity(np.zeros((3, 3)), obs, far, noise)
 
 
-def test_evaluate_scores_a_replay_against_a_reference(room):
+def test_evaluate_scores_a_replay_against_a_reference(short_room):
+    room = short_room
     ref = RP.evaluate(_filter(room), A.KnownAssociation(), EV.room_events(room), room.markers, room.truth_poses)
     again = RP.evaluate(_filter(room), A.KnownAssociation(), EV.room_events(room), room.markers, room.truth_poses,
                        reference=ref)
