@@ -1,9 +1,8 @@
 """Accuracy and consistency: RMSE, NEES, NIS, χ² bounds and the consistency horizon (Bar-Shalom et al., ch. 5.4).
 
-The χ² distribution comes from SciPy's special functions (``scipy.special.chdtr`` here; the quantile
-:func:`chi2_ppf` is :func:`ekfslam_edu.models.chi2.chi2_ppf`, the one place it is written): exactly the
-numbers of :data:`scipy.stats.chi2`, without the second of importing ``scipy.stats`` that every
-command would pay.
+The χ² distribution and its quantile are :mod:`ekfslam_edu.models.chi2`'s (the one place they are
+written, on plain floats): the numbers of :data:`scipy.stats.chi2` to 1e-12, without the import of SciPy
+that every command would pay.
 """
 
 from __future__ import annotations
@@ -11,8 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import chdtr
 
+from ekfslam_edu.models import chi2
 from ekfslam_edu.models.chi2 import chi2_ppf
 from ekfslam_edu.models.geometry import wrap_angle
 
@@ -94,9 +93,7 @@ def nis(innovation, S) -> float:
 # ------------------------------------------------------------------ χ² distribution
 def chi2_cdf(x: float, dof: float) -> float:
     """Cumulative distribution of χ² with ``dof`` degrees of freedom (``scipy.stats.chi2.cdf``)."""
-    if not dof > 0:
-        raise ValueError(f"dof must be > 0, got {dof}")
-    return float(chdtr(dof, x))
+    return chi2.chi2_cdf(float(x), dof)
 
 
 def chi2_bounds(dof: int, runs: int = 1, confidence: float = 0.95) -> tuple[float, float]:

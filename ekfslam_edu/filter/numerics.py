@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import blas
 
 
 def cholesky_2x2(S: np.ndarray, name: str = "S") -> tuple[float, float, float]:
@@ -57,6 +56,8 @@ def unwhiten_gain(L: tuple[float, float, float], W: np.ndarray) -> np.ndarray:
     return K
 
 
+#: Up to this many states :func:`symmetric_downdate` is plain numpy (an n x n temporary is small), beyond it BLAS.
+SMALL_DOWNDATE = 256
 #: Rows of Σ per block of :func:`symmetric_downdate`: about 512 kB, so the second rank-1 update finds them in cache.
 DOWNDATE_BLOCK_ENTRIES = 1 << 16
 
@@ -73,9 +74,17 @@ def symmetric_downdate(P: np.ndarray, W: np.ndarray, n: int) -> None:
     their bits depend on the CPU having FMA; rows of ``W Wᵀ`` computed in blocks (inner dimension 2) get
     ``Σᵢⱼ ≠ Σⱼᵢ`` where a one-row block takes another kernel. The transpose of a C-contiguous block of rows
     is the Fortran array that SciPy's wrapper updates in place (any other layout it updates in a copy).
+    Up to :data:`SMALL_DOWNDATE` states it is the same arithmetic in numpy (so a small run never imports SciPy).
     """
     if not (P.flags.c_contiguous and P.dtype == np.float64 and P.ndim == 2 and P.shape[0] == P.shape[1] >= n):
         raise ValueError("symmetric_downdate needs a square, C-contiguous float64 P with at least n rows")
+    if n <= SMALL_DOWNDATE:
+        block, ww = P[:n, :n], np.empty((n, n))      # plain numpy: the same bits, without SciPy's import
+        for k in (0, 1):
+            np.multiply(W[:, k, None], W[None, :, k], out=ww)
+            block -= ww
+        return
+    from scipy.linalg import blas                    # a big Σ: BLAS in place (imported only then, ~0.25 s)
     ld = P.shape[1]
     cols = np.zeros((ld, 2), order="F")              # w₀, w₁ with zeros on the rows beyond n
     cols[:n] = W
