@@ -85,6 +85,7 @@ def test_without_the_driver_a_pull_leaves_a_notebook_that_does_not_open(course):
         nbformat.read(learner / "notebooks" / "04_a.ipynb", as_version=4)
 
 
+@pytest.mark.slow                 # real git merges through nbdime's driver: seconds of CPU
 def test_with_nbdime_configured_the_notebook_opens_and_keeps_the_learners_work(course):
     instructor, student, learner = course
     subprocess.run(["nbdime", "config-git", "--enable"], cwd=learner, check=True, capture_output=True)
@@ -98,6 +99,7 @@ def test_with_nbdime_configured_the_notebook_opens_and_keeps_the_learners_work(c
     assert "Write my_f (fixed)." in text                                             # the fix elsewhere arrives
 
 
+@pytest.mark.slow                 # real git merges through nbdime's driver: seconds of CPU
 def test_nbgitpuller_with_nbdime_configured_keeps_the_notebook_and_the_work(course, tmp_path):
     puller = pytest.importorskip("nbgitpuller.pull")
     instructor, student, _ = course
