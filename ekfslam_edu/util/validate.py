@@ -124,6 +124,13 @@ def marker_id(value) -> int:
 
 def measurement_cov(Q) -> np.ndarray:
     """``Q`` must be a symmetric positive-definite 2x2 matrix."""
+    if isinstance(Q, np.ndarray) and Q.dtype == np.float64 and Q.shape == (2, 2):
+        # every update passes one: a clearly valid Q in floats (what covariance() would accept, by a margin)
+        (a, b), (c, d) = Q.tolist()
+        scale = max(1.0, abs(a), abs(b), abs(c), abs(d))
+        if (math.isfinite(a + b + c + d) and math.isfinite(scale * scale * 32.0) and abs(b - c) <= 1e-12 * scale
+                and a > 0 and d > 0 and a * d - b * c > 1e-6 * (a * d)):
+            return 0.5 * (Q + Q.T)
     return covariance(Q, "Q", 2, strict=True)
 
 
