@@ -31,7 +31,7 @@ set -euo pipefail
 apt-get install -y -q python3 python3-venv python3-pip util-linux
 python3 -m venv /autograder/venv
 /autograder/venv/bin/python -m pip install -q -r /autograder/source/course/binder/requirements.txt
-/autograder/venv/bin/python -m pip install -q /autograder/source/course
+/autograder/venv/bin/python -m pip install -q -e /autograder/source/course   # editable: nothing in site-packages
 chmod -R go-rwx /autograder/source          # the seed and the course: root's only, never the learner's code
 """
 RUN = """#!/usr/bin/env bash

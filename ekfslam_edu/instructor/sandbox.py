@@ -91,6 +91,17 @@ def package_copy(dest: Path, exercise: str) -> Path:
 
 
 # ------------------------------------------------------------------ inside the new namespaces (trusted)
+def installed_copies(paths=None) -> list[Path]:
+    """The ``ekfslam_edu`` folders installed into ``sys.path``'s site-packages (a non-editable install), which
+    the sandbox covers with an empty file system: only ``/pkg``'s copy, without the answers, is importable."""
+    found = []
+    for entry in sys.path if paths is None else paths:
+        candidate = Path(entry or ".") / "ekfslam_edu"
+        if "-packages" in str(entry) and candidate.is_dir() and candidate.resolve() != PACKAGE:
+            found.append(candidate.resolve())
+    return sorted(set(found))
+
+
 def _mount(source, target, fstype=None, flags=0, data=None):
     if _libc.mount(str(source).encode() if source else None, str(target).encode(),
                    fstype.encode() if fstype else None, flags, data.encode() if data else None) != 0:
@@ -135,6 +146,9 @@ def enter(config: dict) -> None:
     for prefix in sorted({sys.base_prefix, sys.prefix}):
         if not prefix.startswith(("/usr/", "/bin/", "/lib")):
             _bind(Path(prefix), root, prefix)
+    for installed in installed_copies():           # a non-editable install holds every answer: hidden
+        if (root / str(installed).lstrip("/")).is_dir():           # (one outside the bound prefixes is not there)
+            _mount("tmpfs", root / str(installed).lstrip("/"), "tmpfs", MS_RDONLY | MS_NOSUID | MS_NODEV, "size=4k")
     _mount("proc", root / "proc", "proc", MS_NOSUID | MS_NODEV)
     _mount("tmpfs", root / "dev", "tmpfs", MS_NOSUID, "size=1m,mode=755")
     for dev in ("null", "zero", "urandom", "random"):

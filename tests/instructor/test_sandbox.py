@@ -319,3 +319,11 @@ def test_an_unreadable_file_in_the_folder_costs_that_learner_one_exercise_and_sa
                                           "exercise": "observe"}]}], "timeout": 30, "seed": 1, "isolation": LEVEL}
     (row,) = grade_notebook.grade_learner(spec)
     assert row["status"] == "error" and "could not be copied" in row["detail"] and "secret.bin" in row["detail"]
+
+
+def test_a_non_editable_install_of_the_package_is_found_to_be_covered(tmp_path):
+    site = tmp_path / "venv" / "lib" / "python3.11" / "site-packages"
+    (site / "ekfslam_edu" / "models").mkdir(parents=True)
+    (tmp_path / "elsewhere" / "ekfslam_edu").mkdir(parents=True)
+    assert sandbox.installed_copies([str(site), str(tmp_path / "elsewhere")]) == [(site / "ekfslam_edu").resolve()]
+    assert sandbox.installed_copies([str(sandbox.PACKAGE.parent)]) == []
