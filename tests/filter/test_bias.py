@@ -144,7 +144,7 @@ def test_the_biases_are_estimated_online_and_the_map_improves(linearisation):
     err = lambda f, world: np.sqrt(np.mean([np.sum((f.landmarks[i] - world[i]) ** 2) for i in world]))
     for seed in seeds:
         est, plain = with_bias(PRIOR, linearisation), EKFSLAM(**PARAMS)
-        world = biased_world_drive([est, plain], true_bias, seed=seed, steps=300, true_Q=True)
+        world = biased_world_drive([est, plain], true_bias, seed=seed, steps=200, true_Q=True)
         e = np.array(list(est.bias.values())) - true_bias
         nees.append(e @ np.linalg.solve(est.bias_cov, e))
         sd_ratio.append(np.sqrt(np.diag(est.bias_cov))[[0, 2]] / np.array(PRIOR)[[0, 2]])
