@@ -229,6 +229,7 @@ def probe(what):
         p.stop()
 
 
+@pytest.mark.slow      # the claim costs what it says: the probe burns its 4 s of CPU before the kernel kills it
 @needs_namespaces
 def test_a_busy_loop_that_ignores_sigxcpu_is_killed_at_the_hard_cpu_limit(tmp_path):
     p = Probe(tmp_path, """
