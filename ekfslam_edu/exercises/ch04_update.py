@@ -11,6 +11,9 @@ Two exercises:
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
 from ekfslam_edu.models import measurement
@@ -98,24 +101,15 @@ def _reference(mean, cov, index, z, Q):
     return f.mean, f.cov
 
 
-def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0, gain_right=False, wrap_mean=True):
-    """The update of eq. 14-15 with optional mistakes: no bearing wrap, no Q in S, flipped innovation,
-    ``Σ (I − K H)`` instead of ``(I − K H) Σ`` (``gain_right``), the new heading not wrapped (``wrap_mean``).
-    The check's source of wrong answers; notebooks show its consequences through :func:`update_without_wrap`."""
-    z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
-    n = mean.size
-    H = H_nu @ textbook.projection_F_i(n, index)
-    S = H @ cov @ H.T + (Q if add_Q else 0.0)
-    K = cov @ H.T @ np.linalg.inv(S)
-    nu = sign * (np.asarray(z, dtype=float) - z_hat)
-    if wrap:
-        nu[1] = wrap_angle(nu[1])
-    new_mean = mean + K @ nu
-    if wrap_mean:
-        new_mean[2] = wrap_angle(new_mean[2])
-    if gain_right:
-        return new_mean, cov @ (np.eye(n) - K @ H)
-    return new_mean, (np.eye(n) - K @ H) @ cov
+#: what each usual slip of ``ekf_update`` gives on each of :func:`update_cases`, precomputed (the slips are the
+#: answer a flag away, so they are not shipped; tests/instructor/mistake_variants.py writes this file)
+SLIPS_FILE = Path(__file__).parent / "mistakes" / "ch04_update.json"
+
+
+def update_slips() -> list[dict]:
+    """``[{slip: (mean, cov)}]``, one dict per case of :func:`update_cases`, read from :data:`SLIPS_FILE`."""
+    cases = json.loads(SLIPS_FILE.read_text(encoding="utf-8"))["cases"]
+    return [{slip: (np.array(out["mean"]), np.array(out["cov"])) for slip, out in case.items()} for case in cases]
 
 
 def update_cases():
@@ -144,17 +138,14 @@ def update_cases():
 def check_update(func) -> None:
     """Check ``func(mean, cov, index, z, Q) -> (mean, cov)`` (eq. 14-15) against the textbook filter."""
     cases = update_cases()
-    for mean, cov, index, z, Q in cases:
+    for (mean, cov, index, z, Q), slips in zip(cases, update_slips(), strict=True):
         n = mean.size
         inputs = f"a {n}-dim state, landmark at index {index}, z=({z[0]:.3f}, {z[1]:.3f})"
         out = unpack(call(func, mean.copy(), cov.copy(), index, z.copy(), Q.copy(), name="ekf_update"), 2,
                      "mean, cov", "ekf_update")
         exp_mean, exp_cov = _reference(mean, cov, index, z, Q)
-        unwrapped = update_variant(mean, cov, index, z, Q, wrap=False)
-        no_Q = update_variant(mean, cov, index, z, Q, add_Q=False)
-        flipped = update_variant(mean, cov, index, z, Q, sign=-1.0)
-        right = update_variant(mean, cov, index, z, Q, gain_right=True)
-        heading = update_variant(mean, cov, index, z, Q, wrap_mean=False)
+        unwrapped, no_Q, flipped = slips["unwrapped"], slips["no_Q"], slips["flipped"]
+        right, heading = slips["gain_right"], slips["heading"]
         if abs(heading[0][2]) > np.pi:
             heading_hint = [(heading[0], "the new mean's heading was not wrapped: μ + K ν turned θ past ±π; wrap "
                                          "its heading to (−π, π] with wrap_angle, like every angle the filter keeps")]
@@ -201,10 +192,27 @@ HINTS = {
 hint = hint_ladder(HINTS)
 
 
+def _bearing_gain(mean, cov, index, Q):
+    """The Kalman gain's bearing column ``K e₂``, read off the textbook filter: fed the range it predicts
+    and a bearing 0.1 rad off, its mean moves by ``K ν`` with ``ν = (0, ±0.1)``."""
+    z_hat = measurement.observe(mean[:3], mean[index:index + 2])[0]
+    f = textbook.TextbookEKFSLAM.from_state(mean, cov, range((mean.size - 3) // 2),
+                                            wheelbase=0.3, k=0.0, k_r=0.0, k_phi=0.0)
+    res = f.update((index - 3) // 2, float(z_hat[0]), float(z_hat[1] - 0.1 * np.sign(z_hat[1])), Q=Q)
+    moved = f.mean - mean
+    moved[2] = wrap_angle(moved[2])
+    return moved / res.innovation[1]
+
+
 def update_without_wrap(mean, cov, index, z, Q):
     """The update of eq. 14-15 with one mistake: the bearing innovation ``φ − φ̂`` not wrapped (a wrong answer,
-    shown for its consequences; it fails :func:`check_update`)."""
-    return update_variant(mean, cov, index, z, Q, wrap=False)
+    shown for its consequences; it fails :func:`check_update`). The textbook filter's update, moved on by
+    the gain times the 2π it wrapped away."""
+    new_mean, new_cov = _reference(mean, cov, index, z, Q)
+    raw = float(z[1] - measurement.observe(mean[:3], mean[index:index + 2])[0][1])
+    new_mean = new_mean + _bearing_gain(mean, cov, index, Q) * (raw - wrap_angle(raw))
+    new_mean[2] = wrap_angle(new_mean[2])
+    return new_mean, new_cov
 
 
 def _transposed_H(pose, landmark):
@@ -213,11 +221,16 @@ def _transposed_H(pose, landmark):
 
 
 def _gain_on_the_right(mean, cov, index, z, Q):
-    return update_variant(mean, cov, index, z, Q, gain_right=True)
+    """``Σ (I − K H)``: from the textbook's ``Σ' = (I − K H) Σ`` it is ``Σ Σ' Σ⁻¹``."""
+    new_mean, new_cov = _reference(mean, cov, index, z, Q)
+    return new_mean, cov @ np.linalg.solve(cov, new_cov.T).T
 
 
 def _heading_not_wrapped(mean, cov, index, z, Q):
-    return update_variant(mean, cov, index, z, Q, wrap_mean=False)
+    """The textbook update with the new heading left as ``θ + (K ν)_θ``, not wrapped."""
+    new_mean, new_cov = _reference(mean, cov, index, z, Q)
+    new_mean[2] = mean[2] + wrap_angle(new_mean[2] - mean[2])
+    return new_mean, new_cov
 
 
 MISTAKES = {"a transposed H_ν": (check_observe, _transposed_H),

@@ -16,6 +16,9 @@ Exercises:
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
 from ekfslam_edu.association import compatibility, interface
@@ -204,37 +207,15 @@ def jcbb_cases():
     return out
 
 
-def jcbb_variant(d2, gate, joint_nis, limits, slip: str):
-    """The search with one usual slip (a key of :data:`SEARCH_SLIPS`): the check's wrong answers, never the answer."""
-    if slip not in SEARCH_SLIPS:
-        raise ValueError(f"slip: one of {', '.join(SEARCH_SLIPS)}, got {slip!r}")
-    star, distinct, joint, ties, greedy = (slip != "star", slip != "distinct", slip != "joint", slip != "ties",
-                                           slip == "greedy")
-    M = d2.shape[0]
-    best = {"pairs": [], "nis": 0.0}
+#: the pairing each usual slip (a key of :data:`SEARCH_SLIPS`) returns on each frame of :func:`jcbb_cases`,
+#: precomputed: the slips are the search a flag away, so they are not shipped
+#: (tests/instructor/mistake_variants.py writes this file)
+SLIPS_FILE = Path(__file__).parent / "mistakes" / "ch11_association.json"
 
-    def search(i, pairs, used, nis):
-        if i == M:
-            k, kb = len(pairs), len(best["pairs"])
-            if k > kb or (ties and k == kb and k > 0 and nis < best["nis"]):
-                best["pairs"], best["nis"] = list(pairs), nis
-            return True
-        for j in (int(j) for j in np.argsort(d2[i]) if d2[i, j] <= gate and (not distinct or j not in used)):
-            trial = pairs + [(i, j)]
-            D2 = joint_nis(trial)
-            if not joint or D2 <= limits[len(trial)]:
-                search(i + 1, trial, used | {j}, D2)
-                if greedy:
-                    return True
-        if star or not any(d2[i, j] <= gate and j not in used for j in range(d2.shape[1])):
-            search(i + 1, pairs, used, nis)
-        return True
 
-    search(0, [], frozenset(), 0.0)
-    pairing = [None] * M
-    for i, j in best["pairs"]:
-        pairing[i] = j
-    return pairing
+def jcbb_slips() -> list[dict]:
+    """``[{"name": frame, slip: pairing}]``, one dict per frame of :func:`jcbb_cases`, from :data:`SLIPS_FILE`."""
+    return json.loads(SLIPS_FILE.read_text(encoding="utf-8"))["cases"]
 
 
 SEARCH_SLIPS = {
@@ -256,7 +237,9 @@ def check_jcbb(func) -> None:
     """Check ``func(d2, gate, joint_nis, limits) -> pairing`` against the package's JCBB on seven seeded frames."""
     cases = jcbb_cases()
     gate = compatibility.chi2_threshold(0.99, 2)
-    for name, pred, z, Q in cases:
+    for (name, pred, z, Q), slips in zip(cases, jcbb_slips(), strict=True):
+        if slips["name"] != name:
+            raise ValueError(f"{SLIPS_FILE.name}: frame {slips['name']!r} where {name!r} was expected: regenerate it")
         d2 = pred.mahalanobis(z, Q)
         M, N = d2.shape
         limits = [0.0] + [compatibility.chi2_threshold(0.99, 2 * k) for k in range(1, M + 1)]
@@ -292,7 +275,7 @@ def check_jcbb(func) -> None:
                                  "was compared with limits[1] = χ²(2): the joint D² "
                                  "of a k-pairing hypothesis sums 2k squared innovations, so it is tested against "
                                  "χ²(2k), limits[k]")
-        whys = [why for slip, why in SEARCH_SLIPS.items() if got == jcbb_variant(d2, gate, joint_nis, limits, slip)]
+        whys = [why for slip, why in SEARCH_SLIPS.items() if got == slips[slip]]
         if whys:                                     # one slip, or several that give this same hypothesis here
             raise ExerciseFailed(f"jcbb for {inputs}: you returned {got}, expected {expected} — "
                                  + ("; or: ".join(whys) if len(whys) < 3 else whys[0]))

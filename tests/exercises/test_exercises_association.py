@@ -53,17 +53,12 @@ def test_jcbb_refuses_an_exhaustive_search_and_chi2_of_two_for_every_size():
           "compared with limits[1] = χ²(2)", "χ²(2k), limits[k]")
 
 
-def test_jcbb_search_passes_and_each_slip_is_named():
+def test_jcbb_search_passes():
+    """Each slip is named in tests/instructor/test_mistake_fingerprints.py, beside the slips themselves."""
     assert ch11_association.check_jcbb(search)
-    for slip, why in ch11_association.SEARCH_SLIPS.items():
-        def slipped(d2, gate, joint_nis, limits, slip=slip):
-            return ch11_association.jcbb_variant(d2, gate, joint_nis, limits, slip)
-        fails(ch11_association.check_jcbb, slipped, why[:40])
 
 
 def test_the_slip_variants_are_never_the_answer():
-    with pytest.raises(TypeError):
-        ch11_association.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2])
     with pytest.raises(ValueError, match="slip"):
         ch12_association_real.quality_variant({}, [], [], 0, 5, 3, None)
 

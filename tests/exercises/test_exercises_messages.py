@@ -89,9 +89,7 @@ def test_ch03_floor_on_the_variance_is_named():
 
 
 def test_ch04_unwrapped_mean_heading_fails_with_its_message():
-    def no_heading_wrap(mean, cov, index, z, Q):
-        return ch04_update.update_variant(mean, cov, index, z, Q, wrap_mean=False)
-    fails(ch04_update.check_update, no_heading_wrap, "new mean's heading")
+    fails(ch04_update.check_update, ch04_update.MISTAKES["the new heading not wrapped"][1], "new mean's heading")
 
 
 def test_ch05_degrees_and_gain_on_the_right_are_named():

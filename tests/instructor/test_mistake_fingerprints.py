@@ -1,0 +1,76 @@
+"""The checks' known mistakes are data: regenerating it from the slips gives the committed files.
+
+The slips themselves (tests/instructor/mistake_variants.py) stay in the instructor's edition; the package
+ships only their outputs on the checks' seeded cases (ekfslam_edu/exercises/mistakes/). These tests fail when
+a check's cases or a slip change without the data being regenerated, and show that each slip is named.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from checking import fails
+from ekfslam_edu.exercises import ch04_update, ch11_association
+from tests.instructor import mistake_variants as MV
+
+
+@pytest.mark.parametrize("name", sorted(MV.GENERATORS))
+def test_the_committed_fingerprints_are_what_the_slips_give(name):
+    committed = json.loads((MV.MISTAKES_DIR / name).read_text(encoding="utf-8"))["cases"]
+    fresh = MV.GENERATORS[name]()["cases"]
+    assert len(committed) == len(fresh)
+    for old, new in zip(committed, fresh, strict=True):
+        assert old.keys() == new.keys()
+        for slip in new:
+            if isinstance(new[slip], dict):                       # arrays: equal up to round-off
+                for key in new[slip]:
+                    np.testing.assert_allclose(old[slip][key], new[slip][key], rtol=0, atol=1e-12)
+            else:                                                 # names and pairings: equal
+                assert old[slip] == new[slip], (name, slip)
+
+
+def test_the_fingerprint_files_ship_as_package_data():
+    text = (MV.MISTAKES_DIR.parents[1].parent / "pyproject.toml").read_text(encoding="utf-8")
+    assert '"ekfslam_edu.exercises" = ["mistakes/*.json"]' in text
+
+
+def test_each_update_slip_is_named():
+    messages = {"unwrapped": "was not wrapped: near ±π", "no_Q": "the measurement noise Q is missing",
+                "flipped": "ν = z − ẑ, not ẑ − z", "gain_right": "you computed Σ (I − K H)",
+                "heading": "new mean's heading was not wrapped"}
+    assert messages.keys() == MV.UPDATE_SLIPS.keys()
+    for slip, flags in MV.UPDATE_SLIPS.items():
+        def slipped(mean, cov, index, z, Q, flags=flags):
+            return MV.update_variant(mean, cov, index, z, Q, **flags)
+        fails(ch04_update.check_update, slipped, messages[slip])
+    assert ch04_update.check_update(MV.update_variant)
+
+
+@pytest.mark.parametrize("name, flags", [("the bearing innovation not wrapped", {"wrap": False}),
+                                         ("Σ (I − K H) instead of (I − K H) Σ", {"gain_right": True}),
+                                         ("the new heading not wrapped", {"wrap_mean": False})])
+def test_the_shipped_wrong_updates_are_the_slips(name, flags):
+    """The notebook's wrong updates are built from the textbook filter, not from the slips: same results."""
+    wrong = ch04_update.MISTAKES[name][1]
+    cases = ch04_update.update_cases()
+    cases.append((np.array([0.0, 0.0, 0.0, -2.0, 0.02]), np.diag([1e-3, 1e-3, 8e-3, 1e-2, 1e-2]), 3,
+                  np.array([2.01, -np.pi + 0.01]), np.diag([0.03 ** 2, 0.02 ** 2])))
+    for mean, cov, index, z, Q in cases:
+        got, expected = wrong(mean, cov, index, z, Q), MV.update_variant(mean, cov, index, z, Q, **flags)
+        np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(got[1], expected[1], rtol=0, atol=1e-10)
+
+
+def test_each_search_slip_is_named():
+    for slip, why in ch11_association.SEARCH_SLIPS.items():
+        def slipped(d2, gate, joint_nis, limits, slip=slip):
+            return MV.jcbb_variant(d2, gate, joint_nis, limits, slip)
+        fails(ch11_association.check_jcbb, slipped, why[:40])
+
+
+def test_the_search_slips_are_never_the_answer():
+    with pytest.raises(TypeError):
+        MV.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2])
+    with pytest.raises(ValueError, match="slip"):
+        MV.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2], "nonsense")
