@@ -208,11 +208,11 @@ def update_without_wrap(mean, cov, index, z, Q):
     """The update of eq. 14-15 with one mistake: the bearing innovation ``φ − φ̂`` not wrapped (a wrong answer,
     shown for its consequences; it fails :func:`check_update`). The textbook filter's update, moved on by
     the gain times the 2π it wrapped away."""
-    new_mean, new_cov = _reference(mean, cov, index, z, Q)
+    wrapped, new_cov = _reference(mean, cov, index, z, Q)
     raw = float(z[1] - measurement.observe(mean[:3], mean[index:index + 2])[0][1])
-    new_mean = new_mean + _bearing_gain(mean, cov, index, Q) * (raw - wrap_angle(raw))
-    new_mean[2] = wrap_angle(new_mean[2])
-    return new_mean, new_cov
+    dragged = wrapped + _bearing_gain(mean, cov, index, Q) * (raw - wrap_angle(raw))
+    dragged[2] = wrap_angle(dragged[2])
+    return dragged, new_cov
 
 
 def _transposed_H(pose, landmark):
