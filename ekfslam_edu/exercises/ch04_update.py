@@ -106,10 +106,23 @@ def _reference(mean, cov, index, z, Q):
 SLIPS_FILE = Path(__file__).parent / "mistakes" / "ch04_update.json"
 
 
-def update_slips() -> list[dict]:
-    """``[{slip: (mean, cov)}]``, one dict per case of :func:`update_cases`, read from :data:`SLIPS_FILE`."""
-    cases = json.loads(SLIPS_FILE.read_text(encoding="utf-8"))["cases"]
-    return [{slip: (np.array(out["mean"]), np.array(out["cov"])) for slip, out in case.items()} for case in cases]
+def update_slips() -> list[tuple[tuple, dict]]:
+    """``[(case, {slip: (mean, cov)})]`` for each case of :func:`update_cases`, read from :data:`SLIPS_FILE`."""
+    out = []
+    for case in json.loads(SLIPS_FILE.read_text(encoding="utf-8"))["cases"]:
+        given = case.pop("inputs")
+        inputs = tuple(np.array(given[k]) if k != "index" else given[k] for k in ("mean", "cov", "index", "z", "Q"))
+        out.append((inputs, {slip: (np.array(o["mean"]), np.array(o["cov"])) for slip, o in case.items()}))
+    return out
+
+
+def _slips_of(case, known) -> dict:
+    """The slips' outputs recorded for ``case``, or ``{}`` for a case the file was not made on (the hidden
+    cases of ``grade``): a slip is named only where its output is known."""
+    for inputs, slips in known:
+        if all(np.shape(a) == np.shape(b) and np.allclose(a, b, rtol=0, atol=1e-9) for a, b in zip(case, inputs, strict=True)):
+            return slips
+    return {}
 
 
 def update_cases():
@@ -138,30 +151,33 @@ def update_cases():
 def check_update(func) -> None:
     """Check ``func(mean, cov, index, z, Q) -> (mean, cov)`` (eq. 14-15) against the textbook filter."""
     cases = update_cases()
-    for (mean, cov, index, z, Q), slips in zip(cases, update_slips(), strict=True):
+    known = update_slips()
+    for case in cases:
+        mean, cov, index, z, Q = case
+        slips = _slips_of(case, known)
         n = mean.size
         inputs = f"a {n}-dim state, landmark at index {index}, z=({z[0]:.3f}, {z[1]:.3f})"
         out = unpack(call(func, mean.copy(), cov.copy(), index, z.copy(), Q.copy(), name="ekf_update"), 2,
                      "mean, cov", "ekf_update")
         exp_mean, exp_cov = _reference(mean, cov, index, z, Q)
-        unwrapped, no_Q, flipped = slips["unwrapped"], slips["no_Q"], slips["flipped"]
-        right, heading = slips["gain_right"], slips["heading"]
-        if abs(heading[0][2]) > np.pi:
-            heading_hint = [(heading[0], "the new mean's heading was not wrapped: μ + K ν turned θ past ±π; wrap "
-                                         "its heading to (−π, π] with wrap_angle, like every angle the filter keeps")]
-        else:
-            heading_hint = []
-        compare(out[0], exp_mean, "the updated mean (eq. 15)", inputs, heading_hint + [
-            (unwrapped[0], "the bearing innovation φ − φ̂ was not wrapped: near ±π it is off by 2π and drags "
-                           "the whole state (wrap it with wrap_angle)"),
-            (no_Q[0], "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
-            (flipped[0], "the innovation is ν = z − ẑ, not ẑ − z"),
+
+        def slip(name, part, why, slips=slips):
+            return [(slips[name][part], why)] if name in slips else []
+        heading_turned = "heading" in slips and abs(slips["heading"][0][2]) > np.pi
+        compare(out[0], exp_mean, "the updated mean (eq. 15)", inputs, [
+            *(slip("heading", 0, "the new mean's heading was not wrapped: μ + K ν turned θ past ±π; wrap its "
+                                 "heading to (−π, π] with wrap_angle, like every angle the filter keeps")
+              if heading_turned else []),
+            *slip("unwrapped", 0, "the bearing innovation φ − φ̂ was not wrapped: near ±π it is off by 2π and drags "
+                                  "the whole state (wrap it with wrap_angle)"),
+            *slip("no_Q", 0, "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
+            *slip("flipped", 0, "the innovation is ν = z − ẑ, not ẑ − z"),
         ], atol=1e-8)
         compare(out[1], exp_cov, "the updated covariance (eq. 15)", inputs, [
-            (no_Q[1], "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
+            *slip("no_Q", 1, "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
             (cov, "the covariance did not change: Σ ← (I − K H) Σ"),
-            (right[1], "you computed Σ (I − K H); eq. 15 is (I − K H) Σ — K H multiplies from the left "
-                       "(matrix products do not commute, and Σ (I − K H) is not even symmetric)"),
+            *slip("gain_right", 1, "you computed Σ (I − K H); eq. 15 is (I − K H) Σ — K H multiplies from the left "
+                                   "(matrix products do not commute, and Σ (I − K H) is not even symmetric)"),
         ], atol=1e-8)
         if not np.allclose(np.asarray(out[1]), np.asarray(out[1]).T, atol=1e-9):
             raise ExerciseFailed(f"the updated covariance for {inputs} is not symmetric")

@@ -152,8 +152,8 @@ hint = hint_ladder(HINTS)
 
 
 def _nees_without_wrap(estimate, truth, cov):
-    e = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
-    return float(e @ np.linalg.solve(cov, e))
+    """The package's NEES of the raw difference ``estimate − truth``: its heading not wrapped."""
+    return metrics.nees(np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float), cov)
 
 
 def _bounds_of_one_value(dof, runs, confidence=0.95):

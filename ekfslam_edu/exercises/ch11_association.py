@@ -214,8 +214,17 @@ SLIPS_FILE = Path(__file__).parent / "mistakes" / "ch11_association.json"
 
 
 def jcbb_slips() -> list[dict]:
-    """``[{"name": frame, slip: pairing}]``, one dict per frame of :func:`jcbb_cases`, from :data:`SLIPS_FILE`."""
+    """``[{"name": frame, "d2": d², slip: pairing}]``, one per frame of :func:`jcbb_cases`, from :data:`SLIPS_FILE`."""
     return json.loads(SLIPS_FILE.read_text(encoding="utf-8"))["cases"]
+
+
+def _slips_of(name, d2, known) -> dict:
+    """The slips' pairings recorded for frame ``name`` with this ``d2``, or ``{}`` for a frame the file was not
+    made on (the hidden frames of ``grade``): a slip is named only where its pairing is known."""
+    for case in known:
+        if case["name"] == name and np.shape(case["d2"]) == d2.shape and np.allclose(case["d2"], d2, rtol=0, atol=1e-9):
+            return case
+    return {}
 
 
 SEARCH_SLIPS = {
@@ -237,10 +246,10 @@ def check_jcbb(func) -> None:
     """Check ``func(d2, gate, joint_nis, limits) -> pairing`` against the package's JCBB on seven seeded frames."""
     cases = jcbb_cases()
     gate = compatibility.chi2_threshold(0.99, 2)
-    for (name, pred, z, Q), slips in zip(cases, jcbb_slips(), strict=True):
-        if slips["name"] != name:
-            raise ValueError(f"{SLIPS_FILE.name}: frame {slips['name']!r} where {name!r} was expected: regenerate it")
+    known = jcbb_slips()
+    for name, pred, z, Q in cases:
         d2 = pred.mahalanobis(z, Q)
+        slips = _slips_of(name, d2, known)
         M, N = d2.shape
         limits = [0.0] + [compatibility.chi2_threshold(0.99, 2 * k) for k in range(1, M + 1)]
         calls = []
@@ -275,7 +284,7 @@ def check_jcbb(func) -> None:
                                  "was compared with limits[1] = χ²(2): the joint D² "
                                  "of a k-pairing hypothesis sums 2k squared innovations, so it is tested against "
                                  "χ²(2k), limits[k]")
-        whys = [why for slip, why in SEARCH_SLIPS.items() if got == slips[slip]]
+        whys = [why for slip, why in SEARCH_SLIPS.items() if slip in slips and got == slips[slip]]
         if whys:                                     # one slip, or several that give this same hypothesis here
             raise ExerciseFailed(f"jcbb for {inputs}: you returned {got}, expected {expected} — "
                                  + ("; or: ".join(whys) if len(whys) < 3 else whys[0]))

@@ -51,10 +51,12 @@ UPDATE_SLIPS = {"unwrapped": {"wrap": False}, "no_Q": {"add_Q": False}, "flipped
 
 
 def ch04_update_fingerprints() -> dict:
-    """``{"cases": [{slip: {"mean": …, "cov": …}}]}``: each slip's output on each of ``update_cases()``."""
+    """``{"cases": [{"inputs": …, slip: {"mean": …, "cov": …}}]}``: each slip's output on each of
+    ``update_cases()``, beside the case (the check names a slip only on the case it was computed on)."""
     cases = []
     for mean, cov, index, z, Q in ch04_update.update_cases():
-        outs = {}
+        outs = {"inputs": {"mean": mean.tolist(), "cov": cov.tolist(), "index": index, "z": z.tolist(),
+                           "Q": Q.tolist()}}
         for slip, flags in UPDATE_SLIPS.items():
             m, c = update_variant(mean, cov, index, z, Q, **flags)
             outs[slip] = {"mean": m.tolist(), "cov": c.tolist()}
@@ -97,7 +99,8 @@ def jcbb_variant(d2, gate, joint_nis, limits, slip: str):
 
 
 def ch11_association_fingerprints() -> dict:
-    """``{"cases": [{"name": frame, slip: pairing}]}``: each slip's pairing on each of ``jcbb_cases()``."""
+    """``{"cases": [{"name": frame, "d2": …, slip: pairing}]}``: each slip's pairing on each of
+    ``jcbb_cases()``, beside the frame's ``d²`` matrix (the check names a slip only on that frame)."""
     gate = compatibility.chi2_threshold(0.99, 2)
     cases = []
     for name, pred, z, Q in ch11_association.jcbb_cases():
@@ -107,7 +110,7 @@ def ch11_association_fingerprints() -> dict:
         def joint_nis(pairs, pred=pred, z=z, Q=Q):
             return float(pred.joint_nis([(int(i), int(j)) for i, j in pairs], z, Q))
 
-        outs = {"name": name}
+        outs = {"name": name, "d2": d2.tolist()}
         for slip in ch11_association.SEARCH_SLIPS:
             outs[slip] = jcbb_variant(d2, gate, joint_nis, limits, slip)
         cases.append(outs)

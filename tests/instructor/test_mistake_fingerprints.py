@@ -12,6 +12,8 @@ import pytest
 
 from checking import fails
 from ekfslam_edu.exercises import ch04_update, ch11_association
+from ekfslam_edu.instructor import grade_notebook
+from tests.exercises.test_exercises_association import make_search
 from tests.instructor import mistake_variants as MV
 
 
@@ -23,7 +25,9 @@ def test_the_committed_fingerprints_are_what_the_slips_give(name):
     for old, new in zip(committed, fresh, strict=True):
         assert old.keys() == new.keys()
         for slip in new:
-            if isinstance(new[slip], dict):                       # arrays: equal up to round-off
+            if slip == "d2":
+                np.testing.assert_allclose(old[slip], new[slip], rtol=0, atol=1e-12)
+            elif isinstance(new[slip], dict):                     # arrays: equal up to round-off
                 for key in new[slip]:
                     np.testing.assert_allclose(old[slip][key], new[slip][key], rtol=0, atol=1e-12)
             else:                                                 # names and pairings: equal
@@ -74,3 +78,17 @@ def test_the_search_slips_are_never_the_answer():
         MV.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2])
     with pytest.raises(ValueError, match="slip"):
         MV.jcbb_variant(np.zeros((1, 1)), 9.2, lambda p: 0.0, [0.0, 9.2], "nonsense")
+
+
+def test_on_the_hidden_cases_of_grade_no_slip_is_named_from_another_case():
+    """``grade`` salts the checks' seeds: the recorded outputs belong to other cases, so none is used there
+    (a slip is then reported as a plain mismatch, never as another case's mistake)."""
+    with grade_notebook.hidden_cases(12345):
+        known = ch04_update.update_slips()
+        random_cases = ch04_update.update_cases()[:3]                  # the seeded ones; the last two are fixed
+        assert all(ch04_update._slips_of(case, known) == {} for case in random_cases)
+        assert ch04_update.check_update(MV.update_variant)
+        fails(ch04_update.check_update, lambda *a: MV.update_variant(*a, sign=-1.0), "the updated mean")
+        assert ch11_association.check_jcbb(make_search())
+        for slip in ch11_association.SEARCH_SLIPS:
+            fails(ch11_association.check_jcbb, lambda *a, slip=slip: MV.jcbb_variant(*a, slip), "jcbb for")
