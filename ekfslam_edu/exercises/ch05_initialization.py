@@ -172,16 +172,14 @@ def _reference_large_prior_init(mean, cov, r, phi, Q, prior_var):
 
 
 def _large_prior_gain_right(mean, cov, r, phi, Q, prior_var):
-    """Thrun's route with the covariance update written ``P (I − K H)`` (a wrong answer)."""
-    m, _, _ = measurement.inverse_observe(mean[:3], r, phi)
+    """Thrun's route with the covariance update written ``P (I − K H)`` (a wrong answer). From the literal
+    filter's ``P' = (I − K H) P`` it is ``P P' P⁻¹``, ``P`` the prior."""
+    new_mean, new_cov = _reference_large_prior_init(mean, cov, r, phi, Q, prior_var)
     n = mean.size
-    mu = np.concatenate([mean, m])
-    P = np.zeros((n + 2, n + 2))
-    P[:n, :n] = cov
-    P[n:, n:] = prior_var * np.eye(2)
-    H = measurement.observe(mu[:3], mu[n:])[1] @ textbook.projection_F_i(n + 2, n)
-    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + Q)
-    return mu, P @ (np.eye(n + 2) - K @ H)
+    prior = np.zeros((n + 2, n + 2))                 # the prior the check shows (and hint 2 states)
+    prior[:n, :n] = cov
+    prior[n:, n:] = prior_var * np.eye(2)
+    return new_mean, prior @ np.linalg.solve(prior, new_cov.T).T
 
 
 def reference_large_prior_init(mean, cov, r, phi, Q, prior_var):

@@ -45,6 +45,19 @@ def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0, g
     return new_mean, (np.eye(n) - K @ H) @ cov
 
 
+def large_prior_gain_right(mean, cov, r, phi, Q, prior_var):
+    """Chapter 05: Thrun's route with the covariance update written ``P (I − K H)``."""
+    m, _, _ = measurement.inverse_observe(mean[:3], r, phi)
+    n = mean.size
+    mu = np.concatenate([mean, m])
+    P = np.zeros((n + 2, n + 2))
+    P[:n, :n] = cov
+    P[n:, n:] = prior_var * np.eye(2)
+    H = measurement.observe(mu[:3], mu[n:])[1] @ textbook.projection_F_i(n + 2, n)
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + Q)
+    return mu, P @ (np.eye(n + 2) - K @ H)
+
+
 #: the slips of ``check_update``, by the name its fingerprint file uses
 UPDATE_SLIPS = {"unwrapped": {"wrap": False}, "no_Q": {"add_Q": False}, "flipped": {"sign": -1.0},
                 "gain_right": {"gain_right": True}, "heading": {"wrap_mean": False}}

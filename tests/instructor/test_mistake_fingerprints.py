@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from checking import fails
-from ekfslam_edu.exercises import ch04_update, ch11_association
+from ekfslam_edu.exercises import ch04_update, ch05_initialization, ch11_association
 from ekfslam_edu.instructor import grade_notebook
 from tests.exercises.test_exercises_association import make_search
 from tests.instructor import mistake_variants as MV
@@ -92,3 +92,19 @@ def test_on_the_hidden_cases_of_grade_no_slip_is_named_from_another_case():
         assert ch11_association.check_jcbb(make_search())
         for slip in ch11_association.SEARCH_SLIPS:
             fails(ch11_association.check_jcbb, lambda *a, slip=slip: MV.jcbb_variant(*a, slip), "jcbb for")
+
+
+def test_the_shipped_large_prior_gain_on_the_right_is_the_slip():
+    """Chapter 05's ``P (I − K H)``, built from the literal filter as ``P P' P⁻¹``, equals the slip (hidden
+    cases and a prior of 10³ too)."""
+    wrong = ch05_initialization.MISTAKES["P (I − K H) in the large-prior route"][1]
+    for seed in (None, 1, 12345):
+        with grade_notebook.hidden_cases(seed):
+            rng = np.random.default_rng(507)
+            for n_lm in (0, 1, 3):
+                mean, cov, r, phi, Q = ch05_initialization._random_case(n_lm, rng)
+                for prior_var in (1.0, 10.0 ** float(rng.uniform(0, 2)), 1e3):
+                    got = wrong(mean, cov, r, phi, Q, prior_var)
+                    expected = MV.large_prior_gain_right(mean, cov, r, phi, Q, prior_var)
+                    np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=1e-10)
+                    np.testing.assert_allclose(got[1], expected[1], rtol=0, atol=1e-10)
