@@ -106,6 +106,11 @@ def _reference(mean, cov, index, z, Q):
 SLIPS_FILE = Path(__file__).parent / "mistakes" / "ch04_update.json"
 
 
+#: the message for an H whose bearing row has ∂φ/∂θ = +1 in the heading column
+THETA_SIGN = ("your H has ∂φ/∂θ = +1 (the bearing row's heading column, H[1, 2]); φ̂ = atan2(δ_y, δ_x) − θ, so "
+              "∂φ/∂θ = −1: turning the robot left moves the marker to the right in its view")
+
+
 def update_slips() -> list[tuple[tuple, dict]]:
     """``[(case, {slip: (mean, cov)})]`` for each case of :func:`update_cases`, read from :data:`SLIPS_FILE`."""
     out = []
@@ -172,12 +177,14 @@ def check_update(func) -> None:
                                   "the whole state (wrap it with wrap_angle)"),
             *slip("no_Q", 0, "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
             *slip("flipped", 0, "the innovation is ν = z − ẑ, not ẑ − z"),
+            *slip("theta_sign", 0, THETA_SIGN),
         ], atol=1e-8)
         compare(out[1], exp_cov, "the updated covariance (eq. 15)", inputs, [
             *slip("no_Q", 1, "S = H Σ Hᵀ + Q: the measurement noise Q is missing from the innovation covariance"),
             (cov, "the covariance did not change: Σ ← (I − K H) Σ"),
             *slip("gain_right", 1, "you computed Σ (I − K H); eq. 15 is (I − K H) Σ — K H multiplies from the left "
                                    "(matrix products do not commute, and Σ (I − K H) is not even symmetric)"),
+            *slip("theta_sign", 1, THETA_SIGN),
         ], atol=1e-8)
         if not np.allclose(np.asarray(out[1]), np.asarray(out[1]).T, atol=1e-9):
             raise ExerciseFailed(f"the updated covariance for {inputs} is not symmetric")

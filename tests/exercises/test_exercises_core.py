@@ -177,6 +177,22 @@ def test_ch04_missing_Q_is_caught():
     fails(ch04_update.check_update, learner, "Q is missing")
 
 
+def test_ch04_update_with_dphi_dtheta_plus_one_is_named():
+    """An update whose own H has ∂φ/∂θ = +1 used to get only "largest difference X at index Y"."""
+    def learner(mean, cov, index, z, Q):
+        z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
+        H = H_nu @ textbook.projection_F_i(mean.size, index)
+        H[1, 2] = 1.0                            # the slip: φ̂ = atan2(δ_y, δ_x) − θ has ∂φ/∂θ = −1
+        K = cov @ H.T @ np.linalg.inv(H @ cov @ H.T + Q)
+        nu = z - z_hat
+        nu[1] = wrap_angle(nu[1])
+        mean = mean + K @ nu
+        mean[2] = wrap_angle(mean[2])
+        return mean, (np.eye(mean.size) - K @ H) @ cov
+    msg = fails(ch04_update.check_update, learner, "the updated mean", "∂φ/∂θ = +1", "∂φ/∂θ = −1")
+    assert "largest difference" not in msg, msg
+
+
 # ------------------------------------------------------------------ chapter 05
 def augment_correct(mean, cov, r, phi, Q):
     m, G_p, G_z = measurement.inverse_observe(mean[:3], r, phi)

@@ -26,10 +26,15 @@ MISTAKES_DIR = Path(ch04_update.__file__).parent / "mistakes"
 
 
 # ------------------------------------------------------------------ chapter 04: the update
-def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0, gain_right=False, wrap_mean=True):
+def update_variant(mean, cov, index, z, Q, *, wrap=True, add_Q=True, sign=1.0, gain_right=False, wrap_mean=True,
+                   dphi_dtheta=-1.0):
     """The update of eq. 14-15 with optional mistakes: no bearing wrap, no Q in S, flipped innovation,
-    ``Σ (I − K H)`` instead of ``(I − K H) Σ`` (``gain_right``), the new heading not wrapped (``wrap_mean``)."""
+    ``Σ (I − K H)`` instead of ``(I − K H) Σ`` (``gain_right``), the new heading not wrapped (``wrap_mean``),
+    ``H_ν[1, 2] = ∂φ/∂θ`` set to ``dphi_dtheta`` (the slip: +1)."""
     z_hat, H_nu = measurement.observe(mean[:3], mean[index:index + 2])
+    if dphi_dtheta != -1.0:
+        H_nu = H_nu.copy()
+        H_nu[1, 2] = dphi_dtheta
     n = mean.size
     H = H_nu @ textbook.projection_F_i(n, index)
     S = H @ cov @ H.T + (Q if add_Q else 0.0)
@@ -60,7 +65,8 @@ def large_prior_gain_right(mean, cov, r, phi, Q, prior_var):
 
 #: the slips of ``check_update``, by the name its fingerprint file uses
 UPDATE_SLIPS = {"unwrapped": {"wrap": False}, "no_Q": {"add_Q": False}, "flipped": {"sign": -1.0},
-                "gain_right": {"gain_right": True}, "heading": {"wrap_mean": False}}
+                "gain_right": {"gain_right": True}, "heading": {"wrap_mean": False},
+                "theta_sign": {"dphi_dtheta": 1.0}}
 
 
 def ch04_update_fingerprints() -> dict:

@@ -42,7 +42,7 @@ def test_the_fingerprint_files_ship_as_package_data():
 def test_each_update_slip_is_named():
     messages = {"unwrapped": "was not wrapped: near ±π", "no_Q": "the measurement noise Q is missing",
                 "flipped": "ν = z − ẑ, not ẑ − z", "gain_right": "you computed Σ (I − K H)",
-                "heading": "new mean's heading was not wrapped"}
+                "heading": "new mean's heading was not wrapped", "theta_sign": "your H has ∂φ/∂θ = +1"}
     assert messages.keys() == MV.UPDATE_SLIPS.keys()
     for slip, flags in MV.UPDATE_SLIPS.items():
         def slipped(mean, cov, index, z, Q, flags=flags):
