@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ekfslam_edu.evaluation import metrics
+from ekfslam_edu.evaluation.summary import well_conditioned
 
 #: NEES of a 2-D difference inside its 3σ ellipse, and the share of honest ones: chi2.cdf(9, 2)
 PAIR_THRESHOLD = 9.0
@@ -35,14 +36,6 @@ PAIR_EXPECTED = 1.0 - math.exp(-PAIR_THRESHOLD / 2.0)
 VACUOUS_3SIGMA = math.pi
 KEYS = ("heading_nees_mean", "heading_vacuous_fraction", "position_nees_mean", "map_shape_nees_per_dof",
         "map_shape_dof", "landmark_pairs_fraction_in_3sigma")
-
-
-def _usable(covs: np.ndarray) -> np.ndarray:
-    """Samples whose covariance is well conditioned (smallest eigenvalue > 1e-9 × largest)."""
-    if covs.shape[0] == 0:
-        return np.zeros(0, dtype=bool)
-    eig = np.linalg.eigvalsh(covs)
-    return eig[:, 0] > 1e-9 * np.maximum(eig[:, -1], 1e-300)
 
 
 def _pose_arrays(poses, pose_covs, truth):
@@ -61,14 +54,14 @@ def heading_nees(poses, pose_covs, truth) -> np.ndarray:
     """Per-sample heading NEES ``e_θ² / Σ_θθ`` (wrapped error) of the samples whose 3×3 pose covariance is
     well conditioned (the exactly known start and its rank-deficient first steps are skipped)."""
     err, covs = _pose_arrays(poses, pose_covs, truth)
-    ok = _usable(covs)
+    ok = well_conditioned(covs)
     return err[ok, 2] ** 2 / covs[ok, 2, 2]
 
 
 def position_nees(poses, pose_covs, truth) -> np.ndarray:
     """Per-sample position NEES ``e_xyᵀ Σ_xy⁻¹ e_xy`` (2 dof) over the same samples as :func:`heading_nees`."""
     err, covs = _pose_arrays(poses, pose_covs, truth)
-    ok = _usable(covs)
+    ok = well_conditioned(covs)
     return np.atleast_1d(metrics.nees(err[ok, :2], covs[ok, :2, :2])) if ok.any() else np.zeros(0)
 
 

@@ -21,12 +21,38 @@ def _none_if_nan(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def well_conditioned(covs: np.ndarray) -> np.ndarray:
+    """Which symmetric 3×3 covariances ``(N, 3, 3)`` are well conditioned: smallest eigenvalue > 1e-9 × largest.
+
+    Most samples are decided in closed form: if the leading minors are positive (positive definite) and
+    ``det / trace³ > 1e-7``, then ``λ_min / λ_max ≥ det / λ_max³ ≥ det / trace³`` passes with a wide margin;
+    only the others (the exactly known start, rank-deficient steps) go through ``eigvalsh``. The same
+    answer as ``eigvalsh`` on every sample, a small fraction of its cost.
+    """
+    covs = np.asarray(covs, dtype=float)
+    n = covs.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    a, b, c = covs[:, 0, 0], covs[:, 1, 1], covs[:, 2, 2]
+    d, e, f = covs[:, 0, 1], covs[:, 0, 2], covs[:, 1, 2]
+    minor2 = a * b - d * d
+    det = a * (b * c - f * f) - d * (d * c - f * e) + e * (d * f - b * e)
+    trace = a + b + c
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        sure = (a > 0) & (minor2 > 0) & (det > 0) & (det > 1e-7 * trace ** 3)
+    out = sure.copy()
+    rest = np.flatnonzero(~sure)
+    if rest.size:
+        eig = np.linalg.eigvalsh(covs[rest])
+        out[rest] = eig[:, 0] > 1e-9 * np.maximum(eig[:, -1], 1e-300)
+    return out
+
+
 def _pose_nees(err: np.ndarray, covs: np.ndarray) -> np.ndarray:
     """Per-sample NEES ``eᵀ Σ⁻¹ e`` of the samples whose covariance is well conditioned."""
     if covs.shape[0] == 0:
         return np.zeros(0)
-    eig = np.linalg.eigvalsh(covs)
-    usable = eig[:, 0] > 1e-9 * np.maximum(eig[:, -1], 1e-300)
+    usable = well_conditioned(covs)
     e, C = err[usable], covs[usable]
     if e.shape[0] == 0:
         return np.zeros(0)

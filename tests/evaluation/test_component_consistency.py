@@ -12,6 +12,7 @@ import pytest
 
 from ekfslam_edu.evaluation import component_consistency as cc
 from ekfslam_edu.evaluation import metrics
+from ekfslam_edu.evaluation.summary import well_conditioned
 
 TRIALS = 400
 N = 8
@@ -162,3 +163,24 @@ def test_bad_shapes_and_non_finite_input_name_the_field():
         cc.pair_nees(np.full((2, 2), np.nan), np.zeros((2, 2)), np.eye(4))
     with pytest.raises(ValueError, match="pose_covs must have shape"):
         cc.heading_nees(np.zeros((2, 3)), np.zeros((3, 3, 3)), np.zeros((2, 3)))
+
+
+def test_well_conditioned_agrees_with_eigvalsh_on_every_kind_of_covariance():
+    """The closed-form screen of :func:`summary.well_conditioned` gives eigvalsh's answer on well and badly
+    conditioned, singular, zero, indefinite and negative definite 3×3 covariances, near the 1e-9 boundary too."""
+    rng = np.random.default_rng(7)
+    Q = np.linalg.qr(rng.normal(size=(3000, 3, 3)))[0]
+    lam = 10.0 ** rng.uniform(-14, 2, size=(3000, 3))
+    lam[:500, 0] = lam[:500, 2] * 10.0 ** rng.uniform(-9.3, -8.7, 500)       # around the boundary
+    lam[500:600, 0] = 0.0                                                    # singular
+    lam[600:700, 0] *= -1.0                                                  # indefinite
+    lam[700:800] *= -1.0                                                     # negative definite
+    covs = np.einsum("nij,nj,nkj->nik", Q, lam, Q)
+    covs[800:850] = 0.0                                                      # the exactly known start
+    covs[850:900] = np.diag([1e-2, 1e-2, 0.0])                               # heading exactly known
+    eig = np.linalg.eigvalsh(covs)
+    expected = eig[:, 0] > 1e-9 * np.maximum(eig[:, -1], 1e-300)
+    got = well_conditioned(covs)
+    assert got.dtype == bool and 0 < expected.sum() < expected.size
+    np.testing.assert_array_equal(got, expected)
+    assert well_conditioned(np.zeros((0, 3, 3))).shape == (0,)
