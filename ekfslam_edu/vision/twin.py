@@ -188,6 +188,19 @@ def _rays(K_bytes, dist_bytes, width, height, ss):
     return und.astype(np.float32)
 
 
+def photo_rays(ss: int = 3) -> np.ndarray:
+    """The normalised ray of every ``ss``×``ss``-supersampled pixel of the photos' camera (the yml's ``K`` and
+    distortion, undistorted by iteration to 1e-10 px), ``(H·ss · W·ss, 1, 2)`` float32, read-only.
+
+    Computed once per process and reused by every :func:`render_board_view` of that camera (the cached
+    intermediate: the same array, so the same renders)."""
+    K, dist, (w, h) = photo_camera()
+    rays = _rays(np.asarray(K, float).tobytes(), np.asarray(dist, float).reshape(-1).tobytes(), int(w), int(h),
+                 int(ss)).view()
+    rays.flags.writeable = False
+    return rays
+
+
 def render_board_view(K, dist, size, rvec, tvec, rng, spec: BoardSpec = PHOTO_BOARD,
                       image_model: ImageModel = TWIN_IMAGE_MODEL, print_model: PrintModel = TWIN_PRINT_MODEL,
                       ss: int = 3, res: float = 0.0001) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -53,3 +54,17 @@ def test_render_is_seeded():
     c = twin.render_board_view(K, dist, size, rvec, tvec, np.random.default_rng(6), ss=2)
     assert a.shape == (480, 640) and a.dtype == np.uint8
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_photo_rays_are_the_lens_rays_and_read_only():
+    """The notebook's cached rays: each one projects back through K and the distortion to its sub-pixel
+    (in the image's central part; near the corners the yml's strong k3 leaves the iteration short of it)."""
+    K, dist, (w, h) = twin.photo_camera()
+    rays = twin.photo_rays(ss=2)
+    assert rays.shape == (h * 2 * w * 2, 1, 2) and not rays.flags.writeable
+    grid = rays.reshape(2 * h, 2 * w, 2)
+    for i, j in ((h, w), (200, 200), (2 * h - 201, 2 * w - 201), (300, 1000)):
+        ray = np.array([[grid[i, j, 0], grid[i, j, 1], 1.0]])
+        uv = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), K, dist)[0].reshape(2)
+        np.testing.assert_allclose(uv, [(j + 0.5) / 2 - 0.5, (i + 0.5) / 2 - 0.5], rtol=0, atol=1e-3)
+    assert twin.photo_rays(ss=2) is not rays and np.shares_memory(twin.photo_rays(ss=2), rays)   # one array, cached
