@@ -2,7 +2,8 @@
 
 The whole command is timed in fresh interpreters (wall and CPU, the best of ``repeats``), beside the issue's
 target of 2 s; then its phases, in CPU seconds (a shared machine's load moves the wall clock, much less
-the CPU): the imports (a fresh interpreter importing the command, and pyplot), reading the robot's files
+the CPU): the imports (a fresh interpreter importing the command; the figure is drawn on matplotlib's Agg
+canvas without pyplot, so pyplot is no longer among them), reading the robot's files
 (column by column, and the cell-by-cell reference reading of the same text, as a ratio), the run (the
 filter loop, dead reckoning, truth, the sensor's limit; dead reckoning also alone), the summary and the
 figure. Each phase is also given as a share of the whole. Times depend on the machine; the shares and
@@ -77,8 +78,6 @@ def run_phases(folder=None, robot: int = 1, repeats: int = 1) -> dict:
         out["command_wall"], out["command_cpu"] = timed_subprocess(
             ["-m", "ekfslam_edu", "run", str(folder), "--robot", str(robot), "--no-progress", "--out", tmp], repeats)
     out["imports"] = timed_subprocess(["-c", "import ekfslam_edu.runs.commands"], repeats)[1]
-    out["imports_pyplot"] = max(0.0, timed_subprocess(["-c", "import ekfslam_edu.runs.commands, matplotlib.pyplot"],
-                                                      repeats)[1] - out["imports"])
     out["load"], raw = _seconds(lambda: mrclam.load_robot(folder, robot))
     out["parse_columns"], out["parse_cells"] = parse_ratio(folder, robot)
     noise = mrclam_run.load_noise()
@@ -90,7 +89,7 @@ def run_phases(folder=None, robot: int = 1, repeats: int = 1) -> dict:
     return out
 
 
-PHASES = (("imports", "imports (a fresh interpreter and the command's modules)"), ("imports_pyplot", "import pyplot"),
+PHASES = (("imports", "imports (a fresh interpreter and the command's modules)"),
           ("load", "load the robot (read and check its files)"),
           ("run", "the run (filter loop, dead reckoning, truth, sensor limit)"), ("summary", "the summary"),
           ("figure", "the figure (draw and PNG)"))

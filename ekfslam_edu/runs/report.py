@@ -20,6 +20,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from ekfslam_edu.datasets.mrclam import ODOMETRY_GAP
 from ekfslam_edu.evaluation import association_eval, plotting
@@ -181,17 +183,17 @@ def plot_result(result, ax=None):
 
 
 def figure_png(result) -> io.BytesIO:
-    """:func:`plot_result`'s figure as PNG bytes in memory (Agg; 8 × 7 in at 120 dpi): what ``run`` saves."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(8, 7))
-    try:
-        plot_result(result, ax=ax)
-        png = io.BytesIO()
-        fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
-    finally:
-        plt.close(fig)
+    """:func:`plot_result`'s figure as PNG bytes in memory (8 × 7 in at 120 dpi): what ``run`` saves.
+
+    A bare :class:`~matplotlib.figure.Figure` on the Agg canvas (no pyplot, no backend to pick), its layout
+    made room for the title and the outside legend before the one draw (``layout="constrained"``), instead of
+    ``bbox_inches="tight"``, which draws the figure twice.
+    """
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    FigureCanvasAgg(fig)
+    plot_result(result, ax=fig.add_subplot())
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
     return png
 
 
