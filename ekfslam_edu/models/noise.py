@@ -2,7 +2,7 @@
 
 - :class:`WheelSlip` — the article's odometry noise: each wheel's displacement error has standard
   deviation ``k |Δs|`` (``Σ_u = diag((k Δs_l)², (k Δs_r)²)``, propagated by eq. 2 through ``G_u′``,
-  eq. 4; ordered ``u = [Δs_l, Δs_r]``, the article prints ``Σ_u`` right wheel first).
+  eq. 4; ordered ``u = [Δs_l, Δs_r]``; the article prints no ``Σ_u`` matrix).
 - :class:`RangeBearing` — the article's measurement noise, eq. 10 with floors:
   ``σ_r = max(k_r r, σ_r,min)``, ``σ_φ = max(k_φ |φ|, σ_φ,min)`` (φ wrapped), ``Q = diag(σ_r², σ_φ²)``.
 
