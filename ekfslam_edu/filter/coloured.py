@@ -12,9 +12,11 @@ added. With ``Q`` eq. 10's noise (with floors) at the sighting:
 - time: before each use, ``b_i ← Φ b_i`` and its rows and columns of ``Σ`` by ``Φ``, ``Σ_bb += Σ_b − Φ Σ_b Φ``
   for the time since its last use — exact, since nothing else moves ``b_i`` (``predict`` needs ``dt``).
 
-The error rows are not points: the right-invariant retraction leaves them alone. ``landmark_ids``,
-``landmarks``, ``n_landmarks`` hide them; ``index``, ``mean``, ``cov`` are the state's. ``recovery``
-(:class:`~ekfslam_edu.models.odometry_noise.GateRecovery`) widens the pose after refusals in a row.
+The error rows are an explicit block of the state with their own index (:meth:`~ekfslam_edu.filter.state.
+StateStore.error_index`, beside the landmarks' :meth:`~ekfslam_edu.filter.state.StateStore.index`), so
+``landmark_ids``, ``landmarks`` and ``n_landmarks`` are the landmarks as they are; ``mean``, ``cov`` and
+``state_dim`` are the whole state. They are not points: the right-invariant retraction leaves them alone.
+``recovery`` (:class:`~ekfslam_edu.models.odometry_noise.GateRecovery`) widens the pose after refusals in a row.
 """
 
 from __future__ import annotations
@@ -23,9 +25,6 @@ import numpy as np
 
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.models import measurement
-
-#: a landmark's error rows are stored under the key ``ERROR_KEY − id`` (ids are ≥ ERROR_KEY / 2)
-ERROR_KEY = -(2 ** 40)
 
 
 class ColouredEKFSLAM(EKFSLAM):
@@ -43,25 +42,13 @@ class ColouredEKFSLAM(EKFSLAM):
         self._refused, self._refused_ids, self.recoveries = 0, set(), 0
         return self
 
-    # ------------------------------------------------------------ views without the error rows
-    @property
-    def landmark_ids(self) -> list[int]:
-        return [m for m in self._slots if m > ERROR_KEY // 2]
-
-    @property
-    def n_landmarks(self) -> int:
-        return len(self.landmark_ids)
-
-    @property
-    def landmarks(self) -> dict[int, np.ndarray]:
-        return {m: self._mu[self._index(m): self._index(m) + 2].copy() for m in self.landmark_ids}
-
+    # ------------------------------------------------------------ the error block's view
     def measurement_error(self, marker_id: int) -> np.ndarray:
         """The current estimate of landmark ``marker_id``'s error ``[b_r, b_φ]`` (``KeyError`` if it has none)."""
         self.index(marker_id)
         if not self._has_error(int(marker_id)):
             raise KeyError(f"marker {marker_id} has no error state (white noise)")
-        j = self._index(ERROR_KEY - int(marker_id))
+        j = self._error_index(int(marker_id))
         return self._mu[j:j + 2].copy()
 
     # ------------------------------------------------------------ time and the errors' dynamics
@@ -74,7 +61,7 @@ class ColouredEKFSLAM(EKFSLAM):
         dt = self.time - self._used[marker_id]
         if dt <= 0:
             return
-        j, n, P = self._index(ERROR_KEY - marker_id), self._n, self._cov
+        j, n, P = self._error_index(marker_id), self._n, self._cov
         phi = self.coloured.transition(dt)
         P[j:j + 2, :n] *= phi[:, None]
         P[:n, j:j + 2] *= phi[None, :]
@@ -83,7 +70,7 @@ class ColouredEKFSLAM(EKFSLAM):
         self._used[marker_id] = self.time
 
     def _has_error(self, marker_id: int) -> bool:
-        return self.coloured is not None and ERROR_KEY - int(marker_id) in self._slots
+        return self.coloured is not None and int(marker_id) in self._error_slots
 
     # ------------------------------------------------------------ observation model, association, update
     def noise(self, r: float, phi: float) -> np.ndarray:
@@ -95,7 +82,7 @@ class ColouredEKFSLAM(EKFSLAM):
         z_hat, H, cols = super()._observation(marker_id, i, z_hat, H_nu)
         if not self._has_error(marker_id):
             return z_hat, H, cols
-        j = self._index(ERROR_KEY - marker_id)
+        j = self._error_index(marker_id)
         H2 = np.zeros((2, H.shape[1] + 2))
         H2[:, :-2] = H
         H2[0, -2] = H2[1, -1] = 1.0
@@ -122,7 +109,7 @@ class ColouredEKFSLAM(EKFSLAM):
         i = self.index(marker_id)
         z_hat, _ = measurement.observe(self._mu[:3], self._mu[i:i + 2])
         if self._has_error(int(marker_id)):
-            z_hat = z_hat + self._mu[self._index(ERROR_KEY - int(marker_id)):][:2]
+            z_hat = z_hat + self._mu[self._error_index(int(marker_id)):][:2]
         return float(z_hat[0]), float(z_hat[1])
 
     def update(self, marker_id: int, r: float, phi: float, Q=None):
@@ -168,8 +155,7 @@ class ColouredEKFSLAM(EKFSLAM):
         c = -G_z @ S_b
         P[i:i + 2, n:n + 2] = c
         P[n:n + 2, i:i + 2] = c.T
-        self._slots[ERROR_KEY - marker_id] = (n - self._head) // 2
-        self._n = n + 2
+        self._append_error_block(marker_id)
         self._used[marker_id], self._prior[marker_id] = self.time, S_b
         self._set_point_rows()
 
@@ -179,13 +165,8 @@ class ColouredEKFSLAM(EKFSLAM):
         self._point_rows = {self._n: np.array(rows, dtype=int)}
 
     def remove_landmark(self, marker_id: int) -> None:
+        """:meth:`EKFSLAM.remove_landmark`: the landmark and its error block leave the state."""
         super().remove_landmark(marker_id)
-        if ERROR_KEY - int(marker_id) in self._slots:
-            super().remove_landmark(ERROR_KEY - int(marker_id))
         self._used.pop(int(marker_id), None)
         self._prior.pop(int(marker_id), None)
         self._set_point_rows()
-
-    def _removed(self, marker_id: int) -> None:
-        if marker_id > ERROR_KEY // 2:                      # the linearisation knows landmarks, not their errors
-            super()._removed(marker_id)

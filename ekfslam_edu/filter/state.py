@@ -1,9 +1,13 @@
 """The filter's state storage: preallocated buffers, the index of every block, and read-only views.
 
-``X = [ξ, b, m_1, …, m_N]``: the pose ``ξ`` (3 rows), the bias block ``b`` (0, 4 or 6 rows, its own index:
-rows ``3 … head − 1``) and the landmarks in the order first seen (2 rows each, from row ``head``). The
-mean and covariance live in buffers that grow geometrically (:func:`ekfslam_edu.filter.numerics.lay_out`);
-every view is a copy. :class:`~ekfslam_edu.filter.slam.EKFSLAM` is the filter on top.
+``X = [ξ, b, m_1, (e_1), …, m_N, (e_N)]``: the pose ``ξ`` (3 rows), the bias block ``b`` (0, 4 or 6 rows, its
+own index: rows ``3 … head − 1``) and the landmarks in the order first seen (2 rows each, from row ``head``).
+A landmark may carry a block of its own measurement error ``e_i`` (2 rows right after it, the coloured noise of
+:mod:`~ekfslam_edu.filter.coloured`), with its own index too (:meth:`StateStore.error_index`): the landmarks'
+index (``_slots``) holds landmarks only, so no view has anything to hide. Both index 2-row *slots* of the map
+region (row ``head + 2 · slot``). The mean and covariance live in buffers that grow geometrically
+(:func:`ekfslam_edu.filter.numerics.lay_out`); every view is a copy. :class:`~ekfslam_edu.filter.slam.EKFSLAM`
+is the filter on top.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ LANDMARK_DIM = 2
 
 
 class StateStore:
-    """The buffers and views of a filter's state (``_mu``, ``_cov``, ``_n``, ``_slots``, ``_head``)."""
+    """The buffers and views of a filter's state (``_mu``, ``_cov``, ``_n``, ``_slots``, ``_error_slots``, ``_head``)."""
 
     def _allocate(self, pose: np.ndarray, pose_cov: np.ndarray, bias, capacity: int) -> None:
         """Buffers for ``capacity`` landmarks after the pose and the bias block ``bias`` (or ``None``)."""
@@ -36,6 +40,7 @@ class StateStore:
             self._cov[3:self._head, 3:self._head] = np.diag(np.square(bias.prior_std))
         self._n = self._head        # active state dimension
         self._slots: dict[int, int] = {}   # marker id -> landmark slot (0, 1, …) in order first seen
+        self._error_slots: dict[int, int] = {}   # marker id -> slot of that landmark's error block, if it has one
         self._scratch = None                    # n x n work space, only for the Joseph form
         self._cross_buffer = np.empty((2, size))   # the prediction's new x, y rows of Σ_ξm
         self._g, self._cross_views = np.zeros((2, 1)), None   # G_ξ's heading column; the views (slam.py)
@@ -100,30 +105,60 @@ class StateStore:
     def _index(self, marker_id: int) -> int:
         return self._head + LANDMARK_DIM * self._slots[marker_id]
 
+    def has_error_block(self, marker_id: int) -> bool:
+        """Whether landmark ``marker_id`` carries a measurement-error block (coloured noise)."""
+        return int(marker_id) in self._error_slots
+
+    def error_index(self, marker_id: int) -> int:
+        """Row of ``e_r`` of landmark ``marker_id``'s error block (``e_φ`` is the next row); ``KeyError`` if it has none."""
+        marker_id = check_marker_id(marker_id)
+        if marker_id not in self._error_slots:
+            raise KeyError(f"marker {marker_id} has no error block (known: {sorted(self._error_slots)})")
+        return self._error_index(marker_id)
+
+    def _error_index(self, marker_id: int) -> int:
+        return self._head + LANDMARK_DIM * self._error_slots[marker_id]
+
+    def _append_error_block(self, marker_id: int) -> int:
+        """Index the two rows at ``n`` (already filled by the caller, ``_n`` not yet moved) as ``marker_id``'s
+        error block; returns their first row."""
+        n = self._n
+        self._error_slots[int(marker_id)] = (n - self._head) // LANDMARK_DIM
+        self._n = n + LANDMARK_DIM
+        return n
+
     def landmark_cov(self, marker_id: int) -> np.ndarray:
         i = self.index(marker_id)
         return self._cov[i:i + 2, i:i + 2].copy()
 
     def remove_landmark(self, marker_id: int) -> None:
-        """Delete a landmark from the state (its rows and columns of ``X`` and ``Σ``), O(n²).
+        """Delete a landmark from the state (its rows and columns of ``X`` and ``Σ``, and its error block's if
+        it has one), O(n²).
 
         Marginalising a Gaussian is just dropping its rows and columns; data association uses it to
         discard provisional landmarks that were never confirmed (Probabilistic Robotics, 10.3.3).
         """
-        i = self.index(marker_id)
-        n = self._n
+        self.index(marker_id)
+        marker_id = int(marker_id)
+        self._drop_slot(self._slots.pop(marker_id))
+        if marker_id in self._error_slots:
+            self._drop_slot(self._error_slots.pop(marker_id))
+        self._removed(marker_id)
+
+    def _drop_slot(self, removed: int) -> None:
+        """Drop the two rows of map slot ``removed`` (already out of the indexes); later slots move up one."""
+        i, n = self._head + LANDMARK_DIM * removed, self._n
         keep = np.r_[0:i, i + 2:n]
         self._mu[:n - 2] = self._mu[keep]
         self._cov[:n - 2, :n - 2] = self._cov[np.ix_(keep, keep)]
         self._mu[n - 2:n] = 0.0
         self._cov[n - 2:n, :] = 0.0
         self._cov[:, n - 2:n] = 0.0
-        removed = self._slots.pop(int(marker_id))
-        for mid, slot in self._slots.items():
-            if slot > removed:
-                self._slots[mid] = slot - 1
+        for index in (self._slots, self._error_slots):
+            for mid, slot in index.items():
+                if slot > removed:
+                    index[mid] = slot - 1
         self._n = n - 2
-        self._removed(int(marker_id))
 
     def _joseph_scratch(self, n) -> np.ndarray:
         if self._scratch is None or self._scratch.shape[0] < n:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ekfslam_edu.filter.build import make_filter
-from ekfslam_edu.filter.coloured import ERROR_KEY, ColouredEKFSLAM
+from ekfslam_edu.filter.coloured import ColouredEKFSLAM
 from ekfslam_edu.filter.linearisation import RightInvariant, Standard
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.filter.spec import FilterSpec
@@ -44,12 +44,14 @@ def test_white_noise_is_ekfslam(lin):
     np.testing.assert_array_equal(a.cov, b.cov)
 
 
-def test_error_rows_hidden_and_their_prior():
+def test_error_rows_are_a_block_of_their_own_and_their_prior():
     slam = build(coloured=COLOURED)
     slam.update(1, 2.0, 0.3)
     assert slam.landmark_ids == [1] and slam.n_landmarks == 1 and slam.state_dim == 3 + 2 + 2
+    assert list(slam._slots) == [1] and slam.has_error_block(1)        # the landmarks' index holds landmarks only
     Q = SENSOR.cov(2.0, 0.3)
     j = slam.state_dim - 2
+    assert slam.error_index(1) == j
     np.testing.assert_allclose(slam.cov[j:, j:], COLOURED.split(Q)[1])
     np.testing.assert_array_equal(slam.measurement_error(1), [0.0, 0.0])
     # the landmark was placed with its error in it: cov(m, b) = −G_z Σ_b, and Σ_m holds the whole Q
@@ -63,7 +65,7 @@ def test_innovation_covariance_by_sampling_the_state():
     slam = drive(build(coloured=COLOURED), steps=20)
     z_hat, S = slam.predicted_observation(2)
     mu, P = slam.mean, slam.cov
-    i, j = slam.index(2), slam.index(ERROR_KEY - 2)
+    i, j = slam.index(2), slam.error_index(2)
     rng = np.random.default_rng(5)
     N = 20_000
     X = rng.multivariate_normal(mu, P, size=N, method="cholesky")
@@ -72,6 +74,24 @@ def test_innovation_covariance_by_sampling_the_state():
     HPH = S - slam.noise(*z_hat)
     se = np.sqrt((np.outer(np.diag(HPH), np.diag(HPH)) + HPH * HPH) / N)    # a sample covariance's standard error
     assert np.all(np.abs(emp - S) <= 5 * se), (emp, S)
+
+
+def test_removing_a_landmark_takes_its_error_block_and_renumbers_the_rest():
+    slam = drive(build(coloured=COLOURED), steps=5)
+    before_mu, before_P = slam.mean, slam.cov
+    rows = {mid: (slam.index(mid), slam.error_index(mid)) for mid in MARKS}
+    assert sorted(r for pair in rows.values() for r in pair) == list(range(3, 3 + 4 * len(MARKS), 2))
+    slam.remove_landmark(2)
+    assert slam.landmark_ids == [1, 3] and not slam.has_error_block(2) and slam.state_dim == 3 + 4 * 2
+    with pytest.raises(KeyError, match="no error block"):
+        slam.error_index(2)
+    keep = np.r_[0:3, rows[1][0]:rows[1][0] + 2, rows[1][1]:rows[1][1] + 2,
+                 rows[3][0]:rows[3][0] + 2, rows[3][1]:rows[3][1] + 2]
+    np.testing.assert_array_equal(slam.mean, before_mu[keep])
+    np.testing.assert_array_equal(slam.cov, before_P[np.ix_(keep, keep)])
+    np.testing.assert_array_equal(slam.measurement_error(3), before_mu[rows[3][1]:rows[3][1] + 2])
+    with pytest.raises(KeyError):
+        slam.index(2)
 
 
 def test_error_decays_in_time():
