@@ -1,4 +1,5 @@
-"""Chapter 09's studies: the filter's remedies on the bundled MR.CLAM robots, over a short span, cached.
+"""Chapter 09's studies: the filter's remedies on the bundled MR.CLAM robots, over a short span, cached;
+and exercise 2's runs (the heading noise fitted on one robot, graded by component on the four others).
 
 Every run uses the first :data:`SPAN_S` seconds of a robot (the chapter must run in seconds) with the
 calibration of ``data/mrclam6/noise.json``; results are cached per (robot, configuration) for the
@@ -21,10 +22,6 @@ from ekfslam_edu.runs import mrclam_run, report
 
 SPAN_S = 300.0
 FIT_ROBOT, TEST_ROBOT = 3, 1
-GRADED_ROBOTS = (1, 2, 4, 5)      # the robots a noise fitted on robot 3 is graded on
-#: issue 18's consistency targets: the medians of the pose and landmark NEES means inside these bands, and
-#: at least this share of the true landmarks inside their 3σ ellipses on every robot
-POSE_NEES_BAND, LANDMARK_NEES_BAND, MIN_COVERAGE = (1.5, 10.0), (0.7, 6.0), 0.5
 #: range offset [m], range scale, bearing offset [rad], bearing scale: the RMS spread of the per-robot
 #: biases of Dataset 6's other robots around robot 3's calibration (docs/honest_ekf_slam.md)
 BIAS_PRIOR_STD = [0.032, 0.020, 0.011, 0.024]
@@ -106,43 +103,138 @@ def remedy_rows(robots=(FIT_ROBOT, TEST_ROBOT), names=None) -> list[dict]:
     for name in names or REMEDIES:
         for n in robots:
             s = run(n, remedy(name))
-            rows.append({"remedy": name, "robot": n, **{k: s[k] for k in (
-                "landmark_fraction_in_3sigma", "landmark_nees_mean", "pose_nees_mean", "nis_mean",
-                "heading_in_3sigma", "landmark_rmse_aligned_m", "pose_rmse_aligned_m", "pose_over_dr")}})
+            rows.append({"remedy": name, "robot": n, **{k: s[k] for k in ROW_KEYS}})
     return rows
 
 
+#: a row of the remedy table: the world-frame numbers, then the components (heading NEES, 1 when honest;
+#: position NEES, 2; the map's shape NEES per dof, 1), then accuracy
+ROW_KEYS = ("landmark_fraction_in_3sigma", "landmark_nees_mean", "pose_nees_mean", "nis_mean", "heading_in_3sigma",
+            "heading_nees_mean", "position_nees_mean", "map_shape_nees_per_dof", "landmark_rmse_aligned_m",
+            "pose_rmse_aligned_m", "pose_over_dr")
+
+
 def format_rows(rows) -> str:
-    lines = [f"{'remedy':52s} robot  in 3σ  lm NEES  pose NEES   NIS  θ in 3σ  lm RMSE  pose RMSE  pose/DR"]
+    """The remedy table: world frame (in 3σ, landmark and pose NEES, NIS, θ in 3σ), by component (θ NEES,
+    xy NEES, shape NEES per dof) and accuracy (aligned RMSE, pose RMSE over dead reckoning)."""
+    lines = [f"{'remedy':36s} robot  in 3σ  lm NEES  pose NEES   NIS  θ in 3σ │ θ NEES  xy NEES  shape │ "
+             "lm RMSE  pose RMSE  pose/DR"]
     for r in rows:
-        lines.append(f"{r['remedy']:52s} {r['robot']:5d}  {100 * r['landmark_fraction_in_3sigma']:4.0f}%  "
+        lines.append(f"{r['remedy']:36s} {r['robot']:5d}  {100 * r['landmark_fraction_in_3sigma']:4.0f}%  "
                      f"{r['landmark_nees_mean']:7.1f}  {r['pose_nees_mean']:9.1f}  {r['nis_mean']:4.2f}  "
-                     f"{100 * r['heading_in_3sigma']:6.0f}%  {r['landmark_rmse_aligned_m']:6.3f} m  "
-                     f"{r['pose_rmse_aligned_m']:7.3f} m  {r['pose_over_dr']:7.2f}")
+                     f"{100 * r['heading_in_3sigma']:6.0f}% │ {r['heading_nees_mean']:6.2f}  "
+                     f"{r['position_nees_mean']:7.1f}  {r['map_shape_nees_per_dof']:5.1f} │ "
+                     f"{r['landmark_rmse_aligned_m']:5.3f} m  {r['pose_rmse_aligned_m']:7.3f} m  {r['pose_over_dr']:7.2f}")
     return "\n".join(lines)
 
 
-def pose_nees_at(n: int = FIT_ROBOT):
-    """``k ↦`` the pose NEES mean of the invariant filter with odometry noise ``k`` on robot ``n``."""
-    return lambda k: run(n, dict(residual(), filter="invariant", k=float(k)))["pose_nees_mean"]
+
+# ------------------------------------------------------------------ exercise 2: the heading noise, fitted
+#: the exercise fits on robot 4 and is graded on the four others (see :func:`grade_heading`)
+HEADING_FIT_ROBOT, HEADING_GRADED = 4, (1, 2, 3, 5)
+#: the heading terms of the ForwardHeading model (``models/odometry_noise.py``): σ_θ² = c²|Δs| + d²|Δθ| + e²|Δθ|_in place
+HEADING_KEYS = ("heading_per_m", "heading_per_rad", "heading_per_rad_in_place")
+#: the exercise's runs: the first this many seconds of a robot (the check must take seconds, fit and grade)
+HEADING_SPAN_S = 200.0
+#: the odometry merged into steps of at most this long [s] for the exercise's runs (measurements keep their times)
+MERGE_S = 0.25
+#: the grade's bands, issue 24's targets where a fitted heading noise meets them (module of the check)
+HEADING_MEDIAN_BAND = (0.5, 2.0)          # heading NEES (1 dof), the median over the graded robots
+POSITION_MEDIAN_BAND = (1.0, 4.0)         # position NEES (2 dof), the median
+SHAPE_MEDIAN_MAX, SHAPE_WORST_MAX = 2.0, 4.0   # the map's shape NEES per dof, the median and the worst
+VACUOUS_MAX = 0.01                        # the share of samples with 3σ_θ ≥ 180°, on every graded robot
 
 
-def grade(k: float, robots=GRADED_ROBOTS) -> dict:
-    """The consistency of the invariant filter with odometry noise ``k`` on ``robots``, against the targets.
+def merged_stream(stream: mrclam.EventStream, max_dt: float = MERGE_S) -> mrclam.EventStream:
+    """``stream`` with consecutive odometry steps summed into steps of at most ``max_dt`` seconds.
 
-    Returns ``{"robots": {n: (pose NEES, landmark NEES, share inside 3σ)}, "pose_nees", "landmark_nees"``
-    (the medians), ``"min_coverage", "verdict"}``: ``"consistent"``, ``"overconfident"`` or ``"inflated"``.
+    Every measurement time (and the first and last) stays a grid time, so each measurement is used at its
+    own time. Wheel displacements add, so the robot moves as before to first order. With the ForwardHeading
+    model the variance of a step is proportional to ``|Δs|`` and ``|Δθ|``, so merging changes the summed
+    variance only where a merged step reverses (the old wheel model, ``∝ Δs²`` per step, would change ~N-fold).
     """
-    per = {}
-    for n in robots:
-        s = run(n, dict(residual(), filter="invariant", k=float(k)))
-        per[n] = (s["pose_nees_mean"], s["landmark_nees_mean"], s["landmark_fraction_in_3sigma"])
-    p, m = float(np.median([v[0] for v in per.values()])), float(np.median([v[1] for v in per.values()]))
-    c = min(v[2] for v in per.values())
-    if p > POSE_NEES_BAND[1] or m > LANDMARK_NEES_BAND[1] or c < MIN_COVERAGE:
-        verdict = "overconfident"
-    elif p < POSE_NEES_BAND[0] or m < LANDMARK_NEES_BAND[0]:
-        verdict = "inflated"
-    else:
-        verdict = "consistent"
-    return {"robots": per, "pose_nees": p, "landmark_nees": m, "min_coverage": c, "verdict": verdict}
+    t = np.asarray(stream.t, dtype=float)
+    if not (np.isfinite(max_dt) and max_dt > 0):
+        raise ValueError(f"max_dt must be a positive number of seconds, got {max_dt!r}")
+    must = np.zeros(t.size, dtype=bool)
+    must[[0, -1]] = True
+    must[np.asarray(stream.obs_step, dtype=int)] = True
+    keep = [0]
+    for i in range(1, t.size):
+        if must[i] or t[i] - t[keep[-1]] >= max_dt - 1e-9:
+            keep.append(i)
+    keep = np.asarray(keep)
+    cl = np.concatenate([[0.0], np.cumsum(stream.ds_l)])
+    cr = np.concatenate([[0.0], np.cumsum(stream.ds_r)])
+    return mrclam.EventStream(t[keep], np.diff(cl[keep]), np.diff(cr[keep]),
+                              np.searchsorted(keep, stream.obs_step), stream.obs_t, stream.obs_subject,
+                              stream.obs_r, stream.obs_phi)
+
+
+def heading_noise(c: float) -> dict:
+    """``run``'s shipped configuration with heading noise ``c`` [rad/√m] per metre driven, the two per-radian
+    heading terms scaled with it (their shipped ratios to ``c`` kept); the forward noise as shipped."""
+    noise = shipped()
+    scale = float(c) / noise["heading_per_m"]
+    return dict(noise, **{k: noise[k] * scale for k in HEADING_KEYS})
+
+
+@functools.cache
+def _merged(n: int) -> mrclam.EventStream:
+    rb = robot(n)
+    a = rb.span[0]
+    return merged_stream(rb.events(a, a + HEADING_SPAN_S))
+
+
+def components_at(n: int, c: float) -> dict:
+    """The components of the filter with heading noise ``c`` on robot ``n`` (first :data:`HEADING_SPAN_S` s, odometry
+    merged into :data:`MERGE_S` s steps): ``heading`` NEES (1 when honest), ``position`` NEES (2), ``shape``
+    NEES per dof (1), and ``vacuous``, the share of samples with 3σ_θ ≥ 180°. Cached per ``(n, c)``."""
+    return dict(_components(n, float(c)))
+
+
+@functools.cache
+def _components(n: int, c: float) -> tuple:
+    res = mrclam_run.run_mrclam(robot(n), noise=heading_noise(c), stream=_merged(n))
+    s = report.components(res)
+    return (("heading", s["heading_nees_mean"]), ("position", s["position_nees_mean"]),
+            ("shape", s["map_shape_nees_per_dof"]), ("vacuous", s["heading_vacuous_fraction"]))
+
+
+def nees_at(n: int = HEADING_FIT_ROBOT):
+    """``c ↦`` :func:`components_at` ``(n, c)``: what the learner's fit may call (robot 4 by default)."""
+    return lambda c: components_at(n, c)
+
+
+def grade_heading(c: float, robots=HEADING_GRADED) -> dict:
+    """Heading noise ``c`` judged by component on ``robots`` (not fitted on), against the bands above.
+
+    Returns ``{"robots": {n: components}, "heading", "position", "shape"`` (the medians), ``"shape_worst",
+    "vacuous_worst", "verdict", "why"}``. The verdict is ``"overconfident"`` when a median NEES is above its
+    band or the shape above its limits, ``"inflated"`` when a median is below its band or a robot's heading
+    is vacuous (3σ_θ ≥ 180° on more than :data:`VACUOUS_MAX` of its samples), ``"honest"`` otherwise;
+    ``why`` lists the numbers that decided it. The bands are issue 24's targets where a fit meets them
+    (``exercises/ch09_honesty.py`` says which and why the per-robot heading band is not one).
+    """
+    per = {n: components_at(n, c) for n in robots}
+    med = {k: float(np.median([p[k] for p in per.values()])) for k in ("heading", "position", "shape")}
+    worst_shape = max(p["shape"] for p in per.values())
+    worst_vacuous = max(p["vacuous"] for p in per.values())
+    high, low = [], []
+    if med["heading"] > HEADING_MEDIAN_BAND[1]:
+        high.append(f"median heading NEES {med['heading']:.2f} > {HEADING_MEDIAN_BAND[1]:g}")
+    if med["position"] > POSITION_MEDIAN_BAND[1]:
+        high.append(f"median position NEES {med['position']:.2f} > {POSITION_MEDIAN_BAND[1]:g}")
+    if med["shape"] > SHAPE_MEDIAN_MAX or worst_shape > SHAPE_WORST_MAX:
+        high.append(f"shape NEES per dof median {med['shape']:.2f}, worst {worst_shape:.2f} "
+                    f"(at most {SHAPE_MEDIAN_MAX:g} and {SHAPE_WORST_MAX:g})")
+    if med["heading"] < HEADING_MEDIAN_BAND[0]:
+        low.append(f"median heading NEES {med['heading']:.2f} < {HEADING_MEDIAN_BAND[0]:g}")
+    if med["position"] < POSITION_MEDIAN_BAND[0]:
+        low.append(f"median position NEES {med['position']:.2f} < {POSITION_MEDIAN_BAND[0]:g}")
+    if worst_vacuous > VACUOUS_MAX:
+        low.append(f"3σ_θ ≥ 180° on {100 * worst_vacuous:.0f}% of one robot's samples (at most "
+                   f"{100 * VACUOUS_MAX:.0f}%)")
+    verdict = "overconfident" if high else ("inflated" if low else "honest")
+    return {"robots": per, **med, "shape_worst": worst_shape, "vacuous_worst": worst_vacuous,
+            "verdict": verdict, "why": high or low}
