@@ -238,14 +238,14 @@ def room_stream(run=None) -> Stream:
 def mrclam_stream(robot: int = 2, start: float = 240.0, seconds: float = 120.0, every: int = 2, folder=None) -> Stream:
     """``seconds`` of an MR.CLAM robot from ``start`` s into its span (calibrated with ``noise.json``), every
     ``every``-th measurement kept; the filter starts at the Vicon pose there."""
-    noise = mrclam_run.load_noise()
+    config = mrclam_run.load_config()
     raw = mrclam.load_robot(folder, robot)
-    cal = mrclam_run.calibrate(raw, noise)
+    cal = mrclam_run.calibrate(raw, config)
     t0 = cal.span[0] + float(start)
     st = cal.events(t0, t0 + float(seconds)).subsample(every)
     t = np.asarray(st.t, dtype=float)
     return Stream(f"MR.CLAM robot {robot}, {t[0] - cal.span[0]:.0f}–{t[-1] - cal.span[0]:.0f} s", list(mrclam_events(st)), raw.truth_at(t[0]),
-                  float(raw.wheelbase), {k: float(noise[k]) for k in NOISE_KEYS}, t, raw.truth_at(t),
+                  float(raw.wheelbase), {**config.wheel_slip.to_mapping(), **config.spec.sensor.to_mapping()}, t, raw.truth_at(t),
                   dict(raw.landmarks))
 
 

@@ -162,8 +162,9 @@ def jcbb_cost(worst: int = 5) -> dict:
     def mrclam1():
         robot = mrclam.load_robot(robot=1)
         stream = robot.events()
-        noise = mrclam_run.load_noise()
-        make = lambda: make_filter(noise, pose=robot.truth_at(stream.t[0]), wheelbase=robot.wheelbase)  # noqa: E731
+        spec = mrclam_run.load_config().spec                     # the replay's associator gates, not the filter
+        make = lambda: make_filter(spec, pose=robot.truth_at(stream.t[0]), wheelbase=robot.wheelbase,  # noqa: E731
+                                   gate_probability=None)
         return make, lambda: events.mrclam_events(stream)
 
     out = {}

@@ -80,8 +80,8 @@ def run_phases(folder=None, robot: int = 1, repeats: int = 1) -> dict:
     out["imports"] = timed_subprocess(["-c", "import ekfslam_edu.runs.commands"], repeats)[1]
     out["load"], raw = _seconds(lambda: mrclam.load_robot(folder, robot))
     out["parse_columns"], out["parse_cells"] = parse_ratio(folder, robot)
-    noise = mrclam_run.load_noise()
-    out["run"], result = _seconds(lambda: mrclam_run.run_mrclam(raw, noise=noise))
+    config = mrclam_run.load_config()
+    out["run"], result = _seconds(lambda: mrclam_run.run_mrclam(raw, config))
     st = result.stream
     out["dead_reckoning"], _ = _seconds(lambda: dead_reckoning(result.poses[0], st.ds_l, st.ds_r, raw.wheelbase))
     out["summary"], _ = _seconds(lambda: report.summarize(result))

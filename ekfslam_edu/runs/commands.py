@@ -130,11 +130,11 @@ def main(argv) -> int:
     export_dir = None if a.export is None else export.check_export_dir(a.export, a.force)
     if is_mrclam:
         robot = mrclam.load_robot(a.path, a.robot or 1)
-        noise = dict(mrclam_run.UNTUNED_NOISE) if a.untuned else mrclam_run.load_noise(
+        config = mrclam_run.UNTUNED if a.untuned else mrclam_run.load_config(
             a.noise, without_ids=a.association != "known")
         if a.gate is not None:                        # --gate P overrides the noise file's gate
-            noise["gate_probability"] = float(a.gate)
-        result = mrclam_run.run_mrclam(robot, noise=noise, progress=not a.no_progress, association=association)
+            config = config.with_gate(float(a.gate))
+        result = mrclam_run.run_mrclam(robot, config, progress=not a.no_progress, association=association)
         figure = out / f"run_{robot.folder.name}_robot{robot.robot}.png"
     else:
         run = load_run(a.path)
