@@ -30,6 +30,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ekfslam_edu.models import motion
+from ekfslam_edu.models.noise import WheelSlip
 from ekfslam_edu.evaluation import plotting
 
 __all__ = [
@@ -95,10 +96,11 @@ def motion_banana_data(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples=4
     """Sampled and linearised pose uncertainty after ``steps`` odometry steps (eq. 1-4).
 
     The robot starts at the origin with a perfectly known pose and every step commands the wheel
-    displacements ``ds_l``, ``ds_r``. Samples draw each wheel's displacement from
-    ``N(Δs, (k Δs)²)`` and integrate eq. 1 exactly; the linearised filter propagates
-    ``Σ ← G_ξ Σ G_ξᵀ + G_u Σ_u G_uᵀ`` along the noise-free path. The same seeded standard normals are
-    scaled by ``k``, so changing ``k`` stretches the same cloud.
+    displacements ``ds_l``, ``ds_r``. Samples draw each wheel's displacement error from the filter's own
+    odometry model, :class:`~ekfslam_edu.models.noise.WheelSlip` (``N(0, (k Δs)²)`` per wheel, its seeded
+    ``.sample``) and integrate eq. 1 exactly; the linearised filter propagates
+    ``Σ ← G_ξ Σ G_ξᵀ + G_u Σ_u G_uᵀ`` (``Σ_u``: the same model's ``.cov``) along the noise-free path. The
+    draws are the same seeded standard normals scaled by ``k``, so changing ``k`` stretches the same cloud.
 
     Returns
     -------
@@ -111,12 +113,12 @@ def motion_banana_data(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples=4
         raise ValueError(f"steps and n_samples must be >= 1, got {steps}, {n_samples}")
     if k < 0:
         raise ValueError(f"k must be >= 0, got {k}")
-    rng = np.random.default_rng(seed)
-    normals = rng.standard_normal((n_samples, steps, 2))        # per step: right wheel's, then left's
+    wheels = WheelSlip(k)
+    errors = wheels.sample(np.random.default_rng(seed), ds_l, ds_r, size=(n_samples, steps))   # [e_l, e_r] per step
 
     path = np.zeros((steps + 1, 3))
     cov = np.zeros((3, 3))
-    sigma_u = motion.control_covariance(ds_l, ds_r, k)
+    sigma_u = wheels.cov(ds_l, ds_r)                                # Σ_u, eq. 2
     for i in range(steps):
         path[i + 1], G_xi, G_u = motion.odometry_step(path[i], ds_l, ds_r, b)
         cov = G_xi @ cov @ G_xi.T + G_u @ sigma_u @ G_u.T              # eq. 3, 4 (the robot block of eq. 6)
@@ -125,8 +127,8 @@ def motion_banana_data(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples=4
     for j in range(n_samples):
         pose = samples[j]
         for i in range(steps):
-            nr, nl = normals[j, i]
-            pose = motion.odometry_step(pose, ds_l * (1 + k * nl), ds_r * (1 + k * nr), b)[0]
+            e_l, e_r = errors[j, i]
+            pose = motion.odometry_step(pose, ds_l + e_l, ds_r + e_r, b)[0]
         samples[j] = pose
     return {"samples": samples, "path": path, "cov": 0.5 * (cov + cov.T)}
 

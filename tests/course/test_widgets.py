@@ -61,6 +61,19 @@ def test_banana_data_is_seeded_and_linearisation_matches_small_noise():
     np.testing.assert_allclose(a["samples"].mean(axis=0), a["path"][-1], atol=3e-3)
 
 
+def test_banana_samples_are_the_odometry_models_draws():
+    """The cloud is eq. 1 driven by WheelSlip.sample's seeded [e_l, e_r]: one step reproduces it exactly, and
+    Σ_u is the same model's cov (the linearised covariance after one step is G_u Σ_u G_uᵀ)."""
+    from ekfslam_edu.models import motion
+    from ekfslam_edu.models.noise import WheelSlip
+    d = widgets.motion_banana_data(k=0.2, b=0.3, steps=1, ds_l=0.09, ds_r=-0.11, n_samples=50, seed=4)
+    e = WheelSlip(0.2).sample(np.random.default_rng(4), 0.09, -0.11, size=(50, 1))[:, 0]
+    expected = [motion.odometry_step(np.zeros(3), 0.09 + el, -0.11 + er, 0.3)[0] for el, er in e]
+    np.testing.assert_array_equal(d["samples"], expected)
+    G_u = motion.odometry_step(np.zeros(3), 0.09, -0.11, 0.3)[2]
+    np.testing.assert_allclose(d["cov"], G_u @ WheelSlip(0.2).cov(0.09, -0.11) @ G_u.T, rtol=1e-12)
+
+
 def test_banana_ellipse_grows_with_k_and_steps():
     axes = [plotting.ellipse_axes(widgets.motion_banana_data(k=k, steps=10, n_samples=5)["cov"][:2, :2])[0]
             for k in (0.05, 0.1, 0.2)]
