@@ -60,12 +60,13 @@ class StateStore:
 
     @property
     def mean(self) -> np.ndarray:
-        """A copy of the state mean ``X`` (length ``3 + 2N``, plus the bias block's rows after the pose)."""
+        """A copy of the state mean ``X`` (length ``3 + 2N``, plus the bias block's rows after the pose and any
+        landmark's error block)."""
         return self._mu[: self._n].copy()
 
     @property
     def cov(self) -> np.ndarray:
-        """A copy of the state covariance ``Σ`` (``(3+2N) x (3+2N)``, plus the bias block)."""
+        """A copy of the state covariance ``Σ`` (``(3+2N) x (3+2N)``, plus the bias and error blocks)."""
         return self._cov[: self._n, : self._n].copy()
 
     @property
