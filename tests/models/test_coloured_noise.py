@@ -40,6 +40,9 @@ def test_sampled_errors_have_the_model_correlation():
     assert rho[4] == pytest.approx(expected, abs=0.06)
 
 
+# Slow (full test command only): the bounds below are the fit's spread over seeds at 60 landmarks sighted for 400 s
+# each; a shorter record cannot show them, since τ_φ = 25 s is already long against 400 s.
+@pytest.mark.slow
 def test_fit_recovers_known_parameters():
     # 60 landmarks sighted for 400 s each; over seeds 20-27 the fits spread by about ±0.05 in the shares,
     # ±15 % in τ_r and up to +40 % in τ_φ (25 s is long against 400 s), so the bounds below are those spreads
@@ -48,6 +51,9 @@ def test_fit_recovers_known_parameters():
     assert fit.range_tau_s == pytest.approx(10.0, rel=0.25)
     assert fit.bearing_share == pytest.approx(0.5, abs=0.07)
     assert fit.bearing_tau_s == pytest.approx(25.0, rel=0.5)
+
+
+def test_fit_of_white_errors_correlates_nothing():
     white = fit_coloured([simulated(ColouredRangeBearing(0.0, 1.0, 0.0, 1.0), 4, landmarks=20)])
     # white errors: whatever (f, τ) the fit picks, it correlates sightings a quarter second apart by < 0.05
     assert max(white.correlation(0.25)) < 0.05
