@@ -27,6 +27,13 @@ def baseline():
     return mc.monte_carlo(n_runs=50, n_steps=300, seed=0)
 
 
+@pytest.fixture(scope="module")
+def small():
+    """5 runs of 100 steps: enough for the bookkeeping (some steps without a sighting, NEES inside its band on
+    some steps only), far too few for the averages, which the slow tests check on ``baseline``."""
+    return mc.monte_carlo(n_runs=5, n_steps=100, seed=0)
+
+
 # ------------------------------------------------------------------------------- the acceptance test
 SEEDS = range(20)
 # The averaged NEES is strongly correlated in time (docs/consistency_monte_carlo.md), so a correct filter fails the
@@ -59,6 +66,29 @@ def test_mismatched_filters_fail_on_most_seeds(name, filter_kwargs):
     assert passes <= MAX_PASSES_MISMATCHED
 
 
+def test_the_statistics_are_the_textbook_ones_on_a_small_run(small):
+    res = small
+    lo, hi = metrics.chi2_bounds(3, 5, 0.95)
+    assert res.nees_bounds == pytest.approx((lo, hi))
+    assert res.nees.shape == (100,) and res.n_runs == 5
+    inside = (res.nees >= lo) & (res.nees <= hi)
+    assert 0 < inside.sum() < inside.size                     # so the fraction below can come out wrong
+    assert res.nees_fraction == pytest.approx(np.mean(inside))
+    assert res.passed == (res.nees_fraction >= 0.9 and res.nis_fraction >= 0.9)
+
+
+def test_nis_bounds_are_per_step_bounds_of_the_pooled_mean_on_a_small_run(small):
+    res = small
+    assert (res.nis_count == 0).any() and (res.nis_count > 1).any()
+    for t in np.flatnonzero(res.nis_count > 0):
+        m = int(res.nis_count[t])
+        assert (res.nis_lower[t], res.nis_upper[t]) == pytest.approx(metrics.chi2_bounds(2, m, 0.95))
+    assert np.all(np.isnan(res.nis[res.nis_count == 0]))
+
+
+# Slow (full test command only): the averages' bands, the SLAM targets and the tight NIS band hold for 50 runs
+# of 300 steps; a smaller run's averages spread past them. The bookkeeping is checked on ``small`` above.
+@pytest.mark.slow
 def test_baseline_statistics_are_the_textbook_ones(baseline):
     res = baseline
     print("\n" + res.summary())
@@ -76,6 +106,7 @@ def test_baseline_statistics_are_the_textbook_ones(baseline):
     assert np.mean(res.rmse) < np.mean(res.dr_rmse)
 
 
+@pytest.mark.slow
 def test_nis_bounds_are_per_step_bounds_of_the_pooled_mean(baseline):
     res = baseline
     t = int(np.flatnonzero(res.nis_count > 0)[10])
