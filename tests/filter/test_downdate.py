@@ -68,9 +68,11 @@ def seeded_run(n_landmarks=60, updates=150, seed=7, joseph=False, check=None):
     return f
 
 
-def fingerprint(n_landmarks=250, updates=100) -> str:
+def fingerprint(n_landmarks=250, updates=20) -> str:
     """sha256 of Σ and μ after :func:`seeded_run`, standard and Joseph form, at a size where BLAS threads,
-    and of the downdate alone on random matrices (built without BLAS: ``A @ A.T`` is thread-dependent)."""
+    and of the downdate alone on random matrices (built without BLAS: ``A @ A.T`` is thread-dependent).
+    The state's size (3 + 2 × 250) is what makes BLAS thread; 20 updates (5 in Joseph form) pass through
+    every step of the update and the removal midway, as 100 did."""
     h = hashlib.sha256()
     for n in (101, 403, 1003):
         rng = np.random.default_rng(n)
