@@ -125,6 +125,9 @@ def test_trivial_lines_are_the_ones_that_carry_no_answer(line, is_trivial):
 
 
 @pytest.mark.skipif(not student_edition.has_solutions(), reason="the student edition: no solutions")
+# Slow (full test command only): it writes the student repository of the whole real course, which is what it
+# checks; the tests above show each leak on a small instructor repository.
+@pytest.mark.slow
 def test_the_course_student_repository_holds_no_answer_outside_the_package(tmp_path):
     """The real course: no test, notebook or doc of the student repository holds an answer line; what the
     check still finds is in the package (its reference implementations and the checks' helpers)."""
