@@ -5,20 +5,34 @@ Every run uses the first :data:`SPAN_S` seconds of a robot (the chapter must run
 calibration of ``data/mrclam6/noise.json``; results are cached per (robot, configuration) for the
 kernel's life, so a configuration is run once however many cells read it. The full-length numbers on
 all five robots of Dataset 6 are in ``docs/honest_ekf_slam.md``.
+
+The remedy table (ten 300 s runs at the data's full rate, about 17 s of CPU) and the bias left on each robot
+after the calibration (a maximum-likelihood fit on all its measurements, about 8 s) are too slow for a
+notebook cell, so the chapter reads them from a generated file, :data:`TABLE_FILE`, which
+
+    python -m ekfslam_edu.course.honesty            # about 25 s of CPU
+
+rewrites from the same functions (:func:`compute_table`). The file records a digest of ``noise.json``, and
+:func:`table` refuses a file made from another ``noise.json`` or for other robots, span or remedies.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 
 from ekfslam_edu.datasets import mrclam
-from ekfslam_edu.evaluation import metrics
+from ekfslam_edu.evaluation import metrics, mrclam_fit
 from ekfslam_edu.filter.spec import STRUCTURED_KEYS
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.runs import mrclam_run, report
+from ekfslam_edu.util import atomic
+from ekfslam_edu.util.cli import Parser, parse_args, run_command
 
 SPAN_S = 300.0
 FIT_ROBOT, TEST_ROBOT = 3, 1
@@ -97,14 +111,15 @@ def _run(n: int, key) -> dict:
     return s
 
 
+def remedy_row(name: str, n: int) -> dict:
+    """The row of remedy ``name`` on robot ``n`` (:data:`ROW_KEYS`), from :func:`run` (cached)."""
+    s = run(n, remedy(name))
+    return {"remedy": name, "robot": int(n), **{k: float(s[k]) for k in ROW_KEYS}}
+
+
 def remedy_rows(robots=(FIT_ROBOT, TEST_ROBOT), names=None) -> list[dict]:
-    """One row per (remedy, robot): consistency and accuracy."""
-    rows = []
-    for name in names or REMEDIES:
-        for n in robots:
-            s = run(n, remedy(name))
-            rows.append({"remedy": name, "robot": n, **{k: s[k] for k in ROW_KEYS}})
-    return rows
+    """One row per (remedy, robot): consistency and accuracy, each run here (see :func:`table` for the file)."""
+    return [remedy_row(name, n) for name in names or REMEDIES for n in robots]
 
 
 #: a row of the remedy table: the world-frame numbers, then the components (heading NEES, 1 when honest;
@@ -127,6 +142,94 @@ def format_rows(rows) -> str:
                      f"{r['landmark_rmse_aligned_m']:5.3f} m  {r['pose_rmse_aligned_m']:7.3f} m  {r['pose_over_dr']:7.2f}")
     return "\n".join(lines)
 
+
+def bias_left(n: int) -> dict:
+    """The systematic error left on robot ``n`` after ``noise.json``'s calibration (fitted on robot 3):
+    chapter 08's fit (:func:`ekfslam_edu.evaluation.mrclam_fit.fit_bias_model`, the model chosen by BIC) on
+    all of the robot's measurements inside Vicon, for the range (against ``r``) and the bearing (against φ).
+    Returns ``{"range": {"model", "offset", "scale"}, "bearing": {…}}`` (metres / radians)."""
+    res = mrclam_fit.measurement_residuals(robot(n))
+    out = {}
+    for part, x, e in (("range", res["r"], res["e_r"]), ("bearing", res["phi"], res["e_phi"])):
+        f = mrclam_fit.fit_bias_model(x, e)
+        out[part] = {"model": f["model"], "offset": float(f["offset"]), "scale": float(f["scale"])}
+    return out
+
+
+# ------------------------------------------------------------------ the generated file of the slow numbers
+#: the remedy table's rows and the bias left per robot, written by ``python -m ekfslam_edu.course.honesty``
+TABLE_FILE = mrclam.DEFAULT_DATASET / "chapter09_table.json"
+TABLE_COMMAND = "python -m ekfslam_edu.course.honesty"
+#: the remedies of the chapter's table, in its order (every remedy but FEJ, which section 2 judges in simulation)
+TABLE_REMEDIES = ("EKF (residual fit)", "invariant", "invariant + bias states", "invariant, k fitted for consistency",
+                  "structured models (run's default)")
+TABLE_ROBOTS = (FIT_ROBOT, TEST_ROBOT)
+
+
+def noise_digest(path=None) -> str:
+    """SHA-256 of ``noise.json``'s content (parsed and re-serialised, so line endings do not count)."""
+    path = mrclam_run.DEFAULT_NOISE_FILE if path is None else Path(path)
+    canonical = json.dumps(json.loads(Path(path).read_text(encoding="utf-8")), sort_keys=True, allow_nan=False)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def _made_for() -> dict:
+    return {"noise_sha256": noise_digest(), "span_s": SPAN_S, "robots": list(TABLE_ROBOTS),
+            "remedies": list(TABLE_REMEDIES)}
+
+
+def compute_table() -> dict:
+    """Everything :data:`TABLE_FILE` holds, computed now: what it was made for (the digest of ``noise.json``,
+    the span, the robots, the remedies), the rows of :func:`remedy_rows` and :func:`bias_left` per robot."""
+    return {"made_by": TABLE_COMMAND, **_made_for(),
+            "rows": remedy_rows(TABLE_ROBOTS, TABLE_REMEDIES),
+            "bias_left": {str(n): bias_left(n) for n in TABLE_ROBOTS}}
+
+
+def write_table(path=None) -> Path:
+    """Compute :func:`compute_table` and write it (strict JSON, atomically) to ``path`` (default :data:`TABLE_FILE`)."""
+    path = TABLE_FILE if path is None else Path(path)
+    text = json.dumps(compute_table(), indent=1, ensure_ascii=False, allow_nan=False)
+    return atomic.write_text(path, text + "\n")
+
+
+def table(path=None) -> dict:
+    """:data:`TABLE_FILE` (or ``path``), checked to be made for today's ``noise.json``, span, robots and remedies:
+    ``{"rows": [...], "bias_left": {robot: ...}}`` (robots as ints). A stale file raises ``ValueError``
+    naming the command that regenerates it."""
+    path = TABLE_FILE if path is None else Path(path)
+    return _table(str(path), noise_digest())
+
+
+@functools.cache
+def _table(path: str, digest: str) -> dict:
+    name = Path(path).name
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{name}: missing; write it with {TABLE_COMMAND}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name}: not valid JSON ({exc.msg}, line {exc.lineno}); rewrite it with "
+                         f"{TABLE_COMMAND}") from None
+    want = _made_for()
+    for key, value in want.items():
+        if d.get(key) != value:
+            what = "another noise.json" if key == "noise_sha256" else f"{key} {d.get(key)!r}, not {value!r}"
+            raise ValueError(f"{name}: made for {what}; regenerate it with {TABLE_COMMAND}")
+    return {"rows": d["rows"], "bias_left": {int(n): v for n, v in d["bias_left"].items()}}
+
+
+def cli(argv=None) -> int:
+    """``python -m ekfslam_edu.course.honesty [--out FILE]``: regenerate :data:`TABLE_FILE`."""
+    p = Parser(prog=TABLE_COMMAND, description="regenerate chapter 09's remedy table and bias fits "
+               "(data/mrclam6/chapter09_table.json): ten 300 s runs and four bias fits, about 25 s of CPU")
+    p.add_argument("--out", default=None, help="where to write (default: data/mrclam6/chapter09_table.json)")
+    args = parse_args(p, argv)
+    out = Path(args.out) if args.out is not None else TABLE_FILE
+    if out.is_dir():
+        raise ValueError(f"--out {out}: is a folder; give a file name")
+    print(f"wrote {write_table(out)}")
+    return 0
 
 
 # ------------------------------------------------------------------ exercise 2: the heading noise, fitted
@@ -238,3 +341,7 @@ def grade_heading(c: float, robots=HEADING_GRADED) -> dict:
     verdict = "overconfident" if high else ("inflated" if low else "honest")
     return {"robots": per, **med, "shape_worst": worst_shape, "vacuous_worst": worst_vacuous,
             "verdict": verdict, "why": high or low}
+
+
+if __name__ == "__main__":
+    sys.exit(run_command(cli, sys.argv[1:]))
