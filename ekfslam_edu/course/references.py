@@ -22,7 +22,7 @@ _P = "ekfslam_edu."
 _EX = _P + "exercises."
 REFERENCES: dict[str, tuple[str, ...]] = {
     "anchor": (_P + "filter.linearisation.anchor",),
-    "consistent_k": (_P + "evaluation.consistency_fit.fit_scale", _P + "evaluation.consistency_fit.fit_odometry_k"),
+    "honest_heading": (_P + "evaluation.consistency_fit.fit_scale", _P + "evaluation.consistency_fit.fit_odometry_k"),
     "ticks_to_displacements": (_EX + "ch00_introduction.reference_displacements", _P + "models.motion.wheel_displacements",
                                _P + "datasets.room.Run.wheel_displacements"),
     "dead_reckon": (_P + "models.motion.dead_reckoning", _P + "models.motion.odometry_step_batch"),

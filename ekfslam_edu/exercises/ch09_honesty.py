@@ -5,13 +5,19 @@ Exercises:
 - ``anchor(X) -> t``: the column ``t`` of ``T(X) = I + t e_θᵀ`` that turns the right-invariant error into
   the course's additive one (``J p`` at the position, 0 at θ, ``J m_i`` at every landmark), compared
   with :func:`ekfslam_edu.filter.linearisation.anchor`;
-- ``consistent_k(nees_at, k0) -> k``: the heading noise ``k_θ`` [rad/√m] of ``run``'s ForwardHeading
+- ``honest_heading(nees_at, k0) -> k``: the heading noise ``k_θ`` [rad/√m] of ``run``'s ForwardHeading
   odometry model (``heading_per_m``; the two per-radian heading terms scale with it, the forward noise
   stays as shipped) for which the fitting robot's heading NEES mean is 1, found by calling ``nees_at(k)``,
   which runs the filter on robot 4 and returns its components ``{"heading", "position", "shape",
   "vacuous"}`` (:func:`ekfslam_edu.course.honesty.components_at`). A single wheel-slip ``k`` cannot be
   honest in every part (its inflation lands on the heading: the chapter's lesson); the heading noise of a
   model with the right structure can.
+
+  What is held out, exactly: ``data/mrclam6/noise.json``'s structured models were fitted on **all five**
+  robots pooled (the forward noise, the heading terms and so their ratios, the coloured measurement noise;
+  the calibration and eq. 10's noise on robot 3, ``fitted_on`` in the file); only ``k_θ`` is fitted here,
+  on robot 4 alone. So the graded robots are unseen by this fit, but their forward and per-radian terms were
+  in the fit that made ``noise.json``: the grade holds out one parameter, not a model that never saw them.
 
   It is graded **by component on the robots it was not fitted on** (1, 2, 3, 5;
   :func:`ekfslam_edu.course.honesty.grade_heading`), with issue 24's targets where a fit meets them:
@@ -64,8 +70,8 @@ K0 = 0.01
 MAX_CALLS = 8
 
 
-@exercise("consistent_k")
-def check_consistent_k(func) -> None:
+@exercise("honest_heading")
+def check_honest_heading(func) -> None:
     """Run ``func(nees_at, k0)`` on robot 4, then grade its heading noise by component on robots 1, 2, 3, 5."""
     calls = []
     components = honesty.nees_at(honesty.HEADING_FIT_ROBOT)
@@ -74,29 +80,29 @@ def check_consistent_k(func) -> None:
         try:
             k = float(np.asarray(k, dtype=float).reshape(()))
         except (TypeError, ValueError) as exc:
-            raise ExerciseFailed(f"consistent_k called nees_at({k!r}): k must be one number") from exc
+            raise ExerciseFailed(f"honest_heading called nees_at({k!r}): k must be one number") from exc
         if not (np.isfinite(k) and k > 0):
-            raise ExerciseFailed(f"consistent_k called nees_at({k!r}): k must be a positive number")
+            raise ExerciseFailed(f"honest_heading called nees_at({k!r}): k must be a positive number")
         calls.append(k)
         if len(calls) > MAX_CALLS:
-            raise ExerciseFailed(f"consistent_k called nees_at more than {MAX_CALLS} times: each call runs the "
+            raise ExerciseFailed(f"honest_heading called nees_at more than {MAX_CALLS} times: each call runs the "
                                  "filter, so find k in a few (a secant step in log k, log NEES converges in 2-3)")
         return components(k)
 
-    got = call(func, counted, K0, name="consistent_k")
+    got = call(func, counted, K0, name="honest_heading")
     try:
         k = float(np.asarray(got, dtype=float).reshape(()))
     except (TypeError, ValueError) as exc:
-        raise ExerciseFailed(f"consistent_k must return one number (k_θ), got {type(got).__name__}") from exc
+        raise ExerciseFailed(f"honest_heading must return one number (k_θ), got {type(got).__name__}") from exc
     if not (np.isfinite(k) and k > 0):
-        raise ExerciseFailed(f"consistent_k returned k_θ = {k!r}: the heading noise must be a positive number")
+        raise ExerciseFailed(f"honest_heading returned k_θ = {k!r}: the heading noise must be a positive number")
     if not calls:
-        raise ExerciseFailed(f"consistent_k returned k_θ = {k:.3g} without ever calling nees_at: it never ran "
+        raise ExerciseFailed(f"honest_heading returned k_θ = {k:.3g} without ever calling nees_at: it never ran "
                              "the filter, so its k_θ is a guess, not a fit — find the k_θ whose heading NEES you "
                              "measured at 1")
     if not any(abs(k - c) <= 1e-9 * max(abs(k), abs(c)) for c in calls):
         tried = ", ".join(f"{c:.3g}" for c in calls)
-        raise ExerciseFailed(f"consistent_k returned k_θ = {k:.3g}, a value it never ran the filter with (it tried "
+        raise ExerciseFailed(f"honest_heading returned k_θ = {k:.3g}, a value it never ran the filter with (it tried "
                              f"{tried}): return the k_θ whose NEES you measured, not one you did not check")
     g = honesty.grade_heading(k)
     robots = ", ".join(str(n) for n in g["robots"])
@@ -121,7 +127,7 @@ HINTS = {
         "J q = (−q_y, q_x); the heading row (2) of t is 0.",
         "Stack the points as rows (N+1, 2), map each row to (−y, x), and put them back around a 0 at row 2.",
     ],
-    "consistent_k": [
+    "honest_heading": [
         "nees_at(k)['heading'] is the heading NEES on robot 4 with heading noise k_θ = k; it falls as k grows, "
         "and an honest heading has NEES 1.",
         "Start from two values, k0 and 2 k0; in log-log the heading NEES is nearly a straight line in k.",

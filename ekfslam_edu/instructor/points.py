@@ -17,7 +17,7 @@ POINTS: dict[str, int] = {
     # 06-07: the whole filter and its evaluation
     "slam_loop": 3, "landmark_rmse": 1, "pose_nees": 1, "chi2_bounds": 1,
     # real data, honesty, association
-    "commands_to_wheels": 1, "fit_k": 1, "anchor": 2, "consistent_k": 3, "mahalanobis": 1, "nn_decision": 1,
+    "commands_to_wheels": 1, "fit_k": 1, "anchor": 2, "honest_heading": 3, "mahalanobis": 1, "nn_decision": 1,
     "joint_test": 1, "jcbb": 3, "refuse": 1, "quality_rule": 2,
     # calibration and the capstone
     "range_ratio": 1, "offset_edges": 2, "capstone": 8,

@@ -52,16 +52,16 @@ def fitted_times(factor):
 
 
 @pytest.mark.slow
-def test_consistent_k_is_graded_by_component_on_robots_1_2_3_5_not_by_value(capsys):
-    assert ch09_honesty.check_consistent_k(secant)
+def test_honest_heading_is_graded_by_component_on_robots_1_2_3_5_not_by_value(capsys):
+    assert ch09_honesty.check_honest_heading(secant)
     out = capsys.readouterr().out
     assert "graded on robots 1, 2, 3, 5" in out and "median heading NEES" in out and "shape NEES" in out
     with pytest.raises(ExerciseFailed, match="overconfident .*median heading NEES .* > 2.*k_θ too small"):
-        ch09_honesty.check_consistent_k(fitted_times(0.5))
+        ch09_honesty.check_honest_heading(fitted_times(0.5))
     with pytest.raises(ExerciseFailed, match="inflated .*median heading NEES .* < 0.5.*k_θ too large"):
-        ch09_honesty.check_consistent_k(fitted_times(2.0))
+        ch09_honesty.check_honest_heading(fitted_times(2.0))
     with pytest.raises(ExerciseFailed, match="never ran the filter with"):
-        ch09_honesty.check_consistent_k(lambda f, k0: (f(k0), 2 * k0)[1])         # ran it, returned another k
+        ch09_honesty.check_honest_heading(lambda f, k0: (f(k0), 2 * k0)[1])         # ran it, returned another k
 
 
 def test_the_fitting_robot_is_not_graded_and_the_bands_are_the_issues_where_met():
@@ -73,13 +73,13 @@ def test_the_fitting_robot_is_not_graded_and_the_bands_are_the_issues_where_met(
 
 
 @pytest.mark.parametrize("blind", [lambda nees_at, k0: 0.05, lambda nees_at, k0: 5 * k0])
-def test_consistent_k_refuses_an_answer_that_never_runs_the_filter(blind):
+def test_honest_heading_refuses_an_answer_that_never_runs_the_filter(blind):
     # a blind constant fails before any grading, and says why (0.05 rad/√m is near the shipped value)
     with pytest.raises(ExerciseFailed, match="without ever calling nees_at: it never ran the filter"):
-        ch09_honesty.check_consistent_k(blind)
+        ch09_honesty.check_honest_heading(blind)
 
 
-def test_consistent_k_limits_the_calls_and_refuses_bad_arguments(monkeypatch):
+def test_honest_heading_limits_the_calls_and_refuses_bad_arguments(monkeypatch):
     from ekfslam_edu.course import honesty
     monkeypatch.setattr(honesty, "components_at", lambda n, c: {"heading": 1.0, "position": 2.0, "shape": 1.0,
                                                                  "vacuous": 0.0})
@@ -88,11 +88,11 @@ def test_consistent_k_limits_the_calls_and_refuses_bad_arguments(monkeypatch):
             nees_at(k0 * (1 + i))
         return k0
     with pytest.raises(ExerciseFailed, match="more than 8 times"):
-        ch09_honesty.check_consistent_k(greedy)
+        ch09_honesty.check_honest_heading(greedy)
     with pytest.raises(ExerciseFailed, match="must be a positive number"):
-        ch09_honesty.check_consistent_k(lambda nees_at, k0: nees_at(-k0))
+        ch09_honesty.check_honest_heading(lambda nees_at, k0: nees_at(-k0))
     with pytest.raises(ExerciseFailed, match="must return one number"):
-        ch09_honesty.check_consistent_k(lambda nees_at, k0: (nees_at(k0), [k0, k0])[1])
+        ch09_honesty.check_honest_heading(lambda nees_at, k0: (nees_at(k0), [k0, k0])[1])
 
 
 def test_merged_stream_keeps_every_measurement_time_and_the_wheel_travel():
