@@ -35,7 +35,8 @@ def lag_products(t, subject, errors: dict) -> dict:
             dt = tt[None, :] - tt[:, None]
             i, j = np.nonzero((dt > 0) & (dt <= LAG_EDGES[-1]))
             b = np.searchsorted(LAG_EDGES, dt[i, j], side="left") - 1
-            np.add.at(acc, b, np.column_stack([ee[i] * ee[j], ee[i] ** 2, ee[j] ** 2, np.ones(i.size)]))
+            for c, w in enumerate((ee[i] * ee[j], ee[i] ** 2, ee[j] ** 2, None)):    # None: the count
+                acc[:, c] += np.bincount(b, weights=w, minlength=acc.shape[0])     # np.add.at, 2x faster
         out[key] = acc
     return out
 
