@@ -14,23 +14,10 @@ Exercises:
   model with the right structure can.
 
   What is held out, exactly: ``data/mrclam6/noise.json``'s structured models were fitted on **all five**
-  robots pooled (the forward noise, the heading terms and so their ratios, the coloured measurement noise;
-  the calibration and eq. 10's noise on robot 3, ``fitted_on`` in the file); only ``k_θ`` is fitted here,
-  on robot 4 alone. So the graded robots are unseen by this fit, but their forward and per-radian terms were
-  in the fit that made ``noise.json``: the grade holds out one parameter, not a model that never saw them.
-
-  It is graded **by component on the robots it was not fitted on** (1, 2, 3, 5;
-  :func:`ekfslam_edu.course.honesty.grade_heading`), with issue 24's targets where a fit meets them:
-  median heading NEES in [0.5, 2], median position NEES in [1, 4], the map's shape NEES per dof at most 2
-  (median) and 4 (worst), and no robot with 3σ_θ ≥ 180° on more than 1 % of its samples. The issue's
-  per-robot heading band [0.25, 4] is *not* graded: no single k_θ meets it on these spans, because robot
-  3's heading NEES is about a fifteenth of robot 2's at every k_θ (measured over the first 200 s: 0.10
-  against 2.6 at the fitted k_θ); the check prints every robot's value instead. Measured on the first 200 s,
-  odometry merged into 0.25 s steps: the secant fit from ``k0`` lands at k_θ ≈ 0.055 rad/√m and passes
-  (median heading NEES 1.3, position 2.1, shape 0.66); half of it fails (median heading NEES 5.0) and
-  twice it fails (0.36). No value is compared with a reference; an answer that never calls ``nees_at``
-  (a blind constant), returns a ``k`` it never ran the filter with, or calls it more than 8 times fails
-  first, with its own message.
+  robots pooled (the calibration and eq. 10 on robot 3); only ``k_θ`` is fitted here, on robot 4 alone.
+  The graded robots (1, 2, 3, 5) are unseen by this fit, but their forward and per-radian terms were in
+  the fit that made ``noise.json``: the grade holds out one parameter, not a model that never saw them.
+  The grade, its bands and the measured numbers: :func:`check_honest_heading`.
 """
 
 from __future__ import annotations
@@ -72,7 +59,20 @@ MAX_CALLS = 8
 
 @exercise("honest_heading")
 def check_honest_heading(func) -> None:
-    """Run ``func(nees_at, k0)`` on robot 4, then grade its heading noise by component on robots 1, 2, 3, 5."""
+    """Run ``func(nees_at, k0)`` on robot 4, then grade its heading noise by component on robots 1, 2, 3, 5.
+
+    Graded **by component on the robots it was not fitted on** (:func:`ekfslam_edu.course.honesty.grade_heading`),
+    with issue 24's targets where a fit meets them: median heading NEES in [0.5, 2], median position NEES
+    in [1, 4], the map's shape NEES per dof at most 2 (median) and 4 (worst), and no robot with
+    3σ_θ ≥ 180° on more than 1 % of its samples. The issue's per-robot heading band [0.25, 4] is *not*
+    graded: no single k_θ meets it on these spans, because robot 3's heading NEES is about a fifteenth of
+    robot 2's at every k_θ (over the first 200 s: 0.10 against 2.6 at the fitted k_θ); the check prints
+    every robot's value instead. Measured on the first 200 s, odometry merged into 0.25 s steps: the
+    secant fit from ``k0`` lands at k_θ ≈ 0.055 rad/√m and passes (median heading NEES 1.3, position 2.1,
+    shape 0.66); half of it fails (median heading NEES 5.0) and twice it fails (0.36). No value is
+    compared with a reference; an answer that never calls ``nees_at`` (a blind constant), returns a ``k``
+    it never ran the filter with, or calls it more than 8 times fails first, with its own message.
+    """
     calls = []
     components = honesty.nees_at(honesty.HEADING_FIT_ROBOT)
 
