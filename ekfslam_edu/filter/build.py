@@ -7,7 +7,6 @@ wheelbase=…, k=…, …)`` stays for the chapters; it is the same filter as ``
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 from numpy.typing import ArrayLike
@@ -27,14 +26,12 @@ def make_filter(spec: FilterSpec, pose: ArrayLike, wheelbase: float, pose_cov: A
 
     ``gate_probability`` overrides the spec's gate (``None``: none — an associator that gates itself
     passes ``None``); ``options`` go to the filter as they are (``joseph=True``, ``capacity``,
-    ``min_landmark_range``), so a misspelt one fails loudly. A mapping instead of a spec (for callers that
-    still hold a configuration dict) is parsed with :meth:`FilterSpec.from_mapping` first, without its
-    gate (a mapping's gate was always passed explicitly).
+    ``min_landmark_range``), so a misspelt one fails loudly. A configuration mapping is parsed once by
+    :meth:`FilterSpec.from_mapping` where it is read, not here.
     """
-    if isinstance(spec, Mapping):
-        spec = FilterSpec.from_mapping({k: v for k, v in spec.items() if k != "gate_probability"})
     if not isinstance(spec, FilterSpec):
-        raise TypeError(f"make_filter: spec must be a FilterSpec, got {type(spec).__name__}")
+        raise TypeError(f"make_filter: spec must be a FilterSpec (FilterSpec.from_mapping parses a mapping), "
+                        f"got {type(spec).__name__}")
     gate = spec.gate_probability if gate_probability is _UNSET else gate_probability
     odometry = spec.odometry.bound(wheelbase) if hasattr(spec.odometry, "bound") else spec.odometry
     if spec.coloured is not None or spec.recovery is not None:     # the structured models (filter/coloured.py)
