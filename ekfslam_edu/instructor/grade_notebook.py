@@ -200,7 +200,7 @@ def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Pa
     package = sandbox.package_copy(scratch / "pkg", e["exercise"])
     limits = {**LIMITS, **spec.get("limits", {}), "cpu": int(spec.get("cpu", 2 * timeout + 10))}
     proc, rfd, wfd = sandbox.start(spec["isolation"], scratch, package, scratch / "learner", notebook,
-                                   [e["function"]], limits)
+                                   [e["function"]], limits, spec.get("cells", "needed"))
     endpoint = wire.Endpoint(rfd, wfd, trusted=True)
     endpoint.deadline = time.monotonic() + timeout
     timed_out = False

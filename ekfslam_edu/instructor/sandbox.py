@@ -167,7 +167,8 @@ def enter(config: dict) -> None:
     limits = {k: config[k] for k in ("cpu", "memory", "output", "processes")}
     os.execve(config["python"], [config["python"], "-B", "-m", "ekfslam_edu.instructor.sandbox_worker",
                                  config["notebook"], json.dumps(config["names"]), str(config["rfd"]),
-                                 str(config["wfd"]), json.dumps(limits)], _environment("/pkg"))
+                                 str(config["wfd"]), json.dumps(limits), config.get("cells", "needed")],
+              _environment("/pkg"))
 
 
 def set_limits(limits: dict) -> None:
@@ -190,13 +191,14 @@ def _environment(package: str) -> dict:
 
 # ------------------------------------------------------------------ the trusted parent
 def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook: str, names: list[str],
-          limits: dict):
-    """Launch the worker; returns ``(process, read fd, write fd)``: the parent's ends of the wire."""
+          limits: dict, cells: str = "needed"):
+    """Launch the worker; returns ``(process, read fd, write fd)``: the parent's ends of the wire. ``cells``:
+    ``needed`` (only the cells the names need) or ``all`` (every code cell up to theirs)."""
     to_child, from_parent = os.pipe()
     from_child, to_parent = os.pipe()
     config = {"scratch": str(scratch), "package": str(package), "learner": str(learner), "notebook": notebook,
               "names": names, "python": sys.executable, "drop": os.geteuid() == 0, "rfd": to_child,
-              "wfd": to_parent, **limits}
+              "wfd": to_parent, "cells": cells, **limits}
     drop = {}
     if os.geteuid() == 0:
         for p in [learner, *learner.rglob("*")]:
@@ -206,7 +208,7 @@ def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook:
         env, cwd = {**os.environ}, str(scratch)
     else:
         cmd = [sys.executable, "-B", "-m", "ekfslam_edu.instructor.sandbox_worker", notebook, json.dumps(names),
-               str(to_child), str(to_parent), json.dumps(limits)]
+               str(to_child), str(to_parent), json.dumps(limits), cells]
         env, cwd = _environment(str(package)), str(learner)
         if os.geteuid() == 0 and _others_can_run(Path(sys.executable).resolve()):   # still not root: the
             os.chmod(scratch, 0o711)                                                   # grader's files stay 0700
