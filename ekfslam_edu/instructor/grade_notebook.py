@@ -197,7 +197,7 @@ def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Pa
     exercise's answers; the check runs here on the plain data that comes back."""
     timeout = spec["timeout"]
     copy_learner(folder, scratch / "learner")
-    package = sandbox.package_copy(scratch / "pkg", e["exercise"])
+    package = sandbox.package_copy(scratch / "pkg", e["exercise"], link=sandbox.read_only_copy(spec["isolation"]))
     limits = {**LIMITS, **spec.get("limits", {}), "cpu": int(spec.get("cpu", 2 * timeout + 10))}
     proc, rfd, wfd = sandbox.start(spec["isolation"], scratch, package, scratch / "learner", notebook,
                                    [e["function"]], limits, spec.get("cells", "needed"))

@@ -3,7 +3,8 @@
 :func:`isolation_available` says what this machine gives: ``namespaces`` (Linux mount, pid, network, IPC
 and UTS namespaces through ``unshare(1)``, a user namespace when not root) or ``none`` (a separate process
 with limits only; as root, under uid 65534). :func:`start` launches :mod:`~ekfslam_edu.instructor.sandbox_worker` with the wire on
-two pipes. Under ``namespaces`` this module's :func:`enter` (pid 1 of the new namespaces, still trusted) builds
+two pipes. Under ``namespaces`` :func:`enter` (pid 1 of the new namespaces, still trusted; in
+:mod:`~ekfslam_edu.instructor.sandbox_enter`, which imports only the standard library) builds
 a fresh root on a tmpfs: the system and Python read-only, ``/pkg`` (a copy of the package from which the
 exercise's answers are physically removed, :func:`package_copy`) read-only, ``/home/learner`` (a copy of
 this learner's notebooks) writable, a private ``/tmp``, ``/proc`` and ``/dev``; pivots into it and detaches
@@ -16,10 +17,9 @@ empty namespace. :func:`stop` kills the process group; pid 1 dying ends every pr
 from __future__ import annotations
 
 import ast
-import ctypes
+import functools
 import json
 import os
-import resource
 import shutil
 import signal
 import subprocess
@@ -27,12 +27,13 @@ import sys
 from pathlib import Path
 
 from ekfslam_edu.course import references
+from ekfslam_edu.instructor.sandbox_enter import (  # noqa: F401 - inside the namespaces: defined there, re-exported
+    MS_BIND, MS_NODEV, MS_NOSUID, MS_PRIVATE, MS_RDONLY, MS_REC, MS_REMOUNT, NOBODY, PACKAGE, _bind, _environment,
+    _mount, enter, installed_copies, set_limits)
 
 LEVELS = ("namespaces", "none")
-NOBODY = 65534
-PACKAGE = Path(__file__).resolve().parents[1]
 DATA = PACKAGE.parent / "data"
-_libc = ctypes.CDLL(None, use_errno=True)
+ENTER = Path(__file__).with_name("sandbox_enter.py")    # pid 1's script: the standard library only
 
 
 def _unshare_command() -> list[str]:
@@ -49,6 +50,15 @@ def isolation_available() -> str:
     except (OSError, subprocess.TimeoutExpired):
         ok = False
     return "namespaces" if ok else "none"
+
+
+def _link(src, dst, **kwargs):
+    """``shutil.copytree``'s copy function for a tree of hard links (a copy when the file systems differ)."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+    return dst
 
 
 def _remove(source: str, names: list[str], module: str) -> str:
@@ -70,10 +80,30 @@ def _remove(source: str, names: list[str], module: str) -> str:
     return "\n".join(lines)
 
 
-def package_copy(dest: Path, exercise: str) -> Path:
-    """A copy of the package under ``dest`` (with ``data/``) in which ``exercise``'s answers are absent."""
+@functools.lru_cache(maxsize=1)
+def _compiled_package() -> Path:
+    """A copy of the package with its bytecode (``__pycache__``), made once per grading process: each sandbox
+    runs with ``-B`` on a read-only copy, so without it every sandbox compiles every module it imports again
+    (about 0.3 s of CPU). The bytecode of a module whose source a copy changes is left out of that copy."""
+    import compileall
+    import tempfile
+    import weakref
+
+    tmp = tempfile.TemporaryDirectory(prefix="grade-package-")
+    weakref.finalize(_compiled_package, tmp.cleanup)
+    root = Path(tmp.name) / "ekfslam_edu"
+    shutil.copytree(PACKAGE, root, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    compileall.compile_dir(root, quiet=2, workers=1)
+    return root
+
+
+def package_copy(dest: Path, exercise: str, link: bool = False) -> Path:
+    """A copy of the package under ``dest`` (with ``data/``) in which ``exercise``'s answers are absent, with the
+    bytecode of every module it leaves unchanged. ``link``: hard links to one compiled copy instead of copies
+    of its files (for a copy the learner cannot write: bound read-only, or owned by root and run as 65534);
+    a changed module is always a new file."""
     root = Path(dest)
-    shutil.copytree(PACKAGE, root / "ekfslam_edu", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(_compiled_package(), root / "ekfslam_edu", copy_function=_link if link else shutil.copy2)
     if DATA.is_dir():
         os.symlink(DATA, root / "data")                      # bound read-only in the sandbox (enter)
     by_file: dict[Path, list[str]] = {}
@@ -86,107 +116,12 @@ def package_copy(dest: Path, exercise: str) -> Path:
                 break
     for path, names in by_file.items():
         module = ".".join(path.relative_to(root / "ekfslam_edu").with_suffix("").parts)
-        path.write_text(_remove(path.read_text(encoding="utf-8"), names, module), encoding="utf-8")
+        text = _remove(path.read_text(encoding="utf-8"), names, module)
+        path.unlink()                                          # never written through a link to the compiled copy
+        for stale in (path.parent / "__pycache__").glob(f"{path.stem}.*.pyc"):
+            stale.unlink()                                     # the bytecode of the answer goes with its source
+        path.write_text(text, encoding="utf-8")
     return root
-
-
-# ------------------------------------------------------------------ inside the new namespaces (trusted)
-def installed_copies(paths=None) -> list[Path]:
-    """The ``ekfslam_edu`` folders installed into ``sys.path``'s site-packages (a non-editable install), which
-    the sandbox covers with an empty file system: only ``/pkg``'s copy, without the answers, is importable."""
-    found = []
-    for entry in sys.path if paths is None else paths:
-        candidate = Path(entry or ".") / "ekfslam_edu"
-        if "-packages" in str(entry) and candidate.is_dir() and candidate.resolve() != PACKAGE:
-            found.append(candidate.resolve())
-    return sorted(set(found))
-
-
-def _mount(source, target, fstype=None, flags=0, data=None):
-    if _libc.mount(str(source).encode() if source else None, str(target).encode(),
-                   fstype.encode() if fstype else None, flags, data.encode() if data else None) != 0:
-        raise OSError(ctypes.get_errno(), f"mount {source} on {target}")
-
-
-MS_RDONLY, MS_NOSUID, MS_NODEV, MS_REMOUNT, MS_BIND, MS_REC, MS_PRIVATE = 1, 2, 4, 32, 4096, 16384, 1 << 18
-
-
-def _bind(source: Path, root: Path, at: str, writable: bool = False):
-    target = root / at.lstrip("/")
-    if source.is_dir():
-        target.mkdir(parents=True, exist_ok=True)
-    else:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.touch()
-    _mount(source, target, None, MS_BIND | MS_REC)
-    if not writable:
-        _mount(None, target, None, MS_BIND | MS_REMOUNT | MS_RDONLY | MS_NOSUID | MS_NODEV | MS_REC)
-
-
-def enter(config: dict) -> None:
-    """Build the sandbox's root, pivot into it, drop privileges, set the limits, exec the worker."""
-    _mount(None, "/", None, MS_REC | MS_PRIVATE)
-    root = Path(config["scratch"]) / "root"
-    root.mkdir()
-    _mount("tmpfs", root, "tmpfs", MS_NOSUID | MS_NODEV, "size=64m,mode=755")
-    for system in ("/usr", "/bin", "/sbin", "/lib", "/lib64", "/lib32", "/etc"):
-        p = Path(system)
-        if p.is_symlink():
-            os.symlink(os.readlink(p), root / system.lstrip("/"))
-        elif p.is_dir():
-            _bind(p, root, system)
-    _bind(Path(config["package"]) / "ekfslam_edu", root, "/pkg/ekfslam_edu")
-    if (Path(config["package"]) / "data").exists():
-        _bind((Path(config["package"]) / "data").resolve(), root, "/pkg/data")
-    _bind(Path(config["learner"]), root, "/home/learner", writable=True)
-    for d in ("tmp", "proc", "dev", "old"):
-        (root / d).mkdir(exist_ok=True)
-    _mount("tmpfs", root / "tmp", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
-    # Python after the private /tmp, so that an interpreter or venv under /tmp (a CI clone) is not hidden by it
-    for prefix in sorted({sys.base_prefix, sys.prefix}):
-        if not prefix.startswith(("/usr/", "/bin/", "/lib")):
-            _bind(Path(prefix), root, prefix)
-    for installed in installed_copies():           # a non-editable install holds every answer: hidden
-        if (root / str(installed).lstrip("/")).is_dir():           # (one outside the bound prefixes is not there)
-            _mount("tmpfs", root / str(installed).lstrip("/"), "tmpfs", MS_RDONLY | MS_NOSUID | MS_NODEV, "size=4k")
-    _mount("proc", root / "proc", "proc", MS_NOSUID | MS_NODEV)
-    _mount("tmpfs", root / "dev", "tmpfs", MS_NOSUID, "size=1m,mode=755")
-    for dev in ("null", "zero", "urandom", "random"):
-        _bind(Path("/dev") / dev, root, f"/dev/{dev}", writable=True)
-    if _libc.syscall(155, str(root).encode(), str(root / "old").encode()) != 0:     # pivot_root (x86_64)
-        raise OSError(ctypes.get_errno(), "pivot_root")
-    os.chdir("/")
-    if _libc.umount2(b"/old", 2) != 0:                                               # MNT_DETACH
-        raise OSError(ctypes.get_errno(), "umount the old root")
-    os.rmdir("/old")
-    os.chdir("/home/learner")
-    if config["drop"]:
-        os.setgroups([])
-        os.setgid(NOBODY)
-        os.setuid(NOBODY)
-    limits = {k: config[k] for k in ("cpu", "memory", "output", "processes")}
-    os.execve(config["python"], [config["python"], "-B", "-m", "ekfslam_edu.instructor.sandbox_worker",
-                                 config["notebook"], json.dumps(config["names"]), str(config["rfd"]),
-                                 str(config["wfd"]), json.dumps(limits), config.get("cells", "needed")],
-              _environment("/pkg"))
-
-
-def set_limits(limits: dict) -> None:
-    """``no_new_privs`` and the rlimits (the worker calls this before any learner code runs)."""
-    _libc.prctl(38, 1, 0, 0, 0)                                                      # PR_SET_NO_NEW_PRIVS
-    cpu = int(limits["cpu"])
-    resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))       # SIGXCPU at the soft limit, SIGKILL at the hard
-    resource.setrlimit(resource.RLIMIT_AS, (limits["memory"], limits["memory"]))
-    resource.setrlimit(resource.RLIMIT_FSIZE, (limits["output"], limits["output"]))
-    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    if os.getuid() == NOBODY:                   # counted per user: only meaningful for the sandbox's own uid
-        resource.setrlimit(resource.RLIMIT_NPROC, (limits["processes"], limits["processes"]))
-
-
-def _environment(package: str) -> dict:
-    keep = {k: os.environ[k] for k in ("LANG", "LC_ALL") if k in os.environ}
-    return {**keep, "PYTHONPATH": package, "HOME": "/home/learner", "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin",
-            "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MPLCONFIGDIR": "/tmp", "IPYTHONDIR": "/tmp/ipython"}
 
 
 # ------------------------------------------------------------------ the trusted parent
@@ -196,20 +131,29 @@ def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook:
     ``needed`` (only the cells the names need) or ``all`` (every code cell up to theirs)."""
     to_child, from_parent = os.pipe()
     from_child, to_parent = os.pipe()
+    fontlist = font_list()
     config = {"scratch": str(scratch), "package": str(package), "learner": str(learner), "notebook": notebook,
               "names": names, "python": sys.executable, "drop": os.geteuid() == 0, "rfd": to_child,
-              "wfd": to_parent, "cells": cells, **limits}
+              "wfd": to_parent, "cells": cells, "fontlist": str(fontlist) if fontlist else None, **limits}
     drop = {}
     if os.geteuid() == 0:
         for p in [learner, *learner.rglob("*")]:
             os.chown(p, NOBODY, NOBODY, follow_symlinks=False)
     if isolation == "namespaces":
-        cmd = [*_unshare_command(), sys.executable, "-B", "-m", "ekfslam_edu.instructor.sandbox", json.dumps(config)]
+        cmd = [*_unshare_command(), sys.executable, "-B", "-I", str(ENTER), json.dumps(config)]
         env, cwd = {**os.environ}, str(scratch)
     else:
         cmd = [sys.executable, "-B", "-m", "ekfslam_edu.instructor.sandbox_worker", notebook, json.dumps(names),
                str(to_child), str(to_parent), json.dumps(limits), cells]
         env, cwd = _environment(str(package)), str(learner)
+        own = scratch / "home"                     # matplotlib's and IPython's folders: this sandbox's own
+        (own / "ipython").mkdir(parents=True)
+        if fontlist:
+            shutil.copyfile(fontlist, own / fontlist.name)
+        env.update(MPLCONFIGDIR=str(own), IPYTHONDIR=str(own / "ipython"))
+        if os.geteuid() == 0:
+            for p in [own, *own.rglob("*")]:
+                os.chown(p, NOBODY, NOBODY, follow_symlinks=False)
         if os.geteuid() == 0 and _others_can_run(Path(sys.executable).resolve()):   # still not root: the
             os.chmod(scratch, 0o711)                                                   # grader's files stay 0700
             drop = {"user": NOBODY, "group": NOBODY, "extra_groups": []}
@@ -218,6 +162,27 @@ def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook:
     os.close(to_child)
     os.close(to_parent)
     return proc, from_child, from_parent
+
+
+@functools.lru_cache(maxsize=1)
+def font_list() -> Path | None:
+    """matplotlib's font list (``fontlist-v….json``), built once in this trusted process and copied into each
+    sandbox's matplotlib folder: otherwise every sandbox's first ``import matplotlib.pyplot`` rebuilds it
+    (about 0.5 s of CPU). ``None`` without matplotlib."""
+    try:
+        import matplotlib
+        from matplotlib import font_manager
+    except ImportError:  # pragma: no cover - matplotlib is in the course's stack
+        return None
+    name = f"fontlist-v{font_manager.FontManager.__version__}.json"
+    path = Path(matplotlib.get_cachedir()) / name
+    return path if path.is_file() else None
+
+
+def read_only_copy(isolation: str) -> bool:
+    """Whether the learner's code cannot write its package copy: bound read-only (``namespaces``) or, with
+    ``none``, owned by root while the worker runs as uid 65534."""
+    return isolation == "namespaces" or (os.geteuid() == 0 and _others_can_run(Path(sys.executable).resolve()))
 
 
 def _others_can_run(path: Path) -> bool:
@@ -242,4 +207,4 @@ def stop(proc, grace: float = 0.0) -> None:
 
 
 if __name__ == "__main__":
-    enter(json.loads(sys.argv[1]))
+    enter(json.loads(sys.argv[1]))                # as before: ``python -m ekfslam_edu.instructor.sandbox CONFIG``
