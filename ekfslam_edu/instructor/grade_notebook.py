@@ -4,8 +4,10 @@
 learner (see :mod:`ekfslam_edu.instructor.grade`). The exercises are found in the instructor notebook
 (:func:`find_exercises`: a function whose body holds a solution block, and the ``chNN_….check_…(name)``
 call in the same cell). For each exercise a sandbox (:mod:`ekfslam_edu.instructor.sandbox`) gets its own
-copy of the learner's folder and a copy of the package without that exercise's answers, and runs the
-notebook's code cells up to the one defining the function (a function still the stub is not run). The
+copy of the learner's folder and a copy of the package without that exercise's answers, and runs, of the
+notebook's code cells up to the one defining the function, those that cell needs
+(:mod:`~ekfslam_edu.instructor.needed_cells`; ``spec["cells"] = "all"``: every one); a function still the
+stub is not run. The
 check runs in this process, where no learner code runs: its hidden cases (the checks' seeds salted with
 ``--seed``) go to the learner's function over the wire and plain data comes back
 (:mod:`ekfslam_edu.instructor.wire`). Printed ``✓`` lines in the notebook count for nothing.
