@@ -3,8 +3,7 @@
 A question is a markdown cell that opens with ``**Predict before you run.**``, asks something (a ``?`` before
 the answer) and hides its answer in one ``<details><summary>…</summary>…</details>`` block. It stands before
 the code cell whose output answers it: a code cell follows it before the next question. The student edition
-keeps every question with its answer (they are not exercise solutions), but for one tagged ``solution``: a
-question about a solution-tagged demonstration leaves with it and comes back when the solutions are released.
+keeps every question with its answer (they are not exercise solutions).
 """
 
 import re
@@ -54,16 +53,12 @@ def series():
 def test_every_chapter_asks_two_questions_before_the_cells_that_answer_them(path):
     nb = read_notebook(path)
     found = questions(nb)
-    # a question about a solution-tagged demonstration (a wrong answer shown) is tagged too: it leaves the
-    # student edition with the demonstration and comes back when the chapter's solutions are released
-    open_ = [i for i in found if "solution" not in nb["cells"][i].get("metadata", {}).get("tags", [])]
-    assert len(open_) >= 2, \
-        f"{path.name}: {len(open_)} 'predict before you run' question(s) for learners, at least 2 wanted"
+    assert len(found) >= 2, f"{path.name}: {len(found)} 'predict before you run' question(s), at least 2 wanted"
     student, _ = student_notebook(nb, path.name)
     kept = {_source(c) for c in student["cells"]}
-    lost = [i for i in open_ if _source(nb["cells"][i]) not in kept]
+    lost = [i for i in found if _source(nb["cells"][i]) not in kept]
     assert not lost, f"{path.name}: the student edition drops the question(s) in cell(s) {lost}"
-    assert len(questions(student)) == len(open_)
+    assert len(questions(student)) == len(found)
 
 
 def _nb(*cells):
