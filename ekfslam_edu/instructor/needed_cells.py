@@ -1,11 +1,7 @@
 """Which of a notebook's code cells an exercise needs: a static analysis for the grading sandbox.
 
-To grade ``my_observe`` the sandbox's worker (:mod:`ekfslam_edu.instructor.sandbox_worker`) used to run every
-code cell up to the one defining it: plots and studies included, 2-7 s a sandbox. :func:`needed` keeps only
-the cells that can change what the exercise's cell and its function see: starting from the exercise's cell
-(and the graded names), a cell before it is kept when it binds a name that a kept cell reads, or may change
-an object such a name refers to; what a kept cell reads is needed in turn, transitively. The cells run in
-their order, in the same shell, so a kept cell sees what it saw in a full run.
+:func:`needed` keeps, from the exercise's cell (and the graded names) back, each cell that binds a name a kept
+cell reads or may change an object such a name refers to, transitively. Kept cells run in order in one shell.
 
 The analysis reads each cell as IPython runs it (``%magic`` and ``!shell`` lines translated by IPython's own
 ``TransformerManager``, as the worker's shell does) and is conservative. A cell is **always kept** when it
@@ -16,14 +12,11 @@ its names: files, processes, the interpreter, global random or floating-point st
 ``shutil``, ``subprocess``…, ``open`` for writing, ``savefig``, ``np.save``, ``np.random.seed``, ``np.seterr``…).
 When such a cell also reads the namespace as a whole, every cell before it is kept as well.
 
-A cell **may change** a name's object when it assigns or deletes one of its attributes or items (``p["k"] =
-1``, ``slam.x += 1``), calls one of its methods (``lst.append``, ``slam.predict``), passes it to a call
-(``run_slam(slam, …)``), or iterates over it; names bound by ``import`` are modules and classes, whose method
-calls are not taken to change them (``np.array``) except the state-setting ones above. Because one object
-can be reached through several names (``slam = result.slam``), a change to a name counts when that name is
-linked to a needed one: two names are linked when one cell reads the one and binds the other.
+A cell **may change** a name's object when it assigns or deletes an attribute or item of it, calls its
+methods, passes it to a call or iterates over it (module and class names excepted); a change through another
+name counts when that name is linked to a needed one (one cell reads the one and binds the other).
 
-``python -m ekfslam_edu.instructor.needed_cells NOTEBOOK FUNCTION`` prints the kept cells' indices.
+``python -m ekfslam_edu.instructor.explain_cells NOTEBOOK FUNCTION`` prints each cell's verdict and reason.
 """
 
 from __future__ import annotations
@@ -31,7 +24,6 @@ from __future__ import annotations
 import ast
 import builtins
 import symtable
-import sys
 from dataclasses import dataclass, field
 
 try:
@@ -406,38 +398,3 @@ def _linked(names: set, links: dict) -> set:
                 reach.add(b)
                 todo.append(b)
     return reach
-
-
-def explain(cells: list[str], target: int, names=()) -> list[str]:
-    """One line per cell up to ``target``: kept or skipped, and what it binds (for an instructor's check)."""
-    why: dict = {}
-    keep = set(needed(cells, target, names, why))
-    lines = []
-    for k, src in enumerate(cells[:target + 1]):
-        first = src.strip().split("\n")[0][:50]
-        reason = "the exercise's cell" if k == target else why.get(k, "every cell before a kept one that reads all")
-        lines.append(f"{k:3d} {'run ' if k in keep else 'skip'} {first:50s} {reason if k in keep else ''}")
-    return lines
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 2:
-        print("usage: python -m ekfslam_edu.instructor.needed_cells NOTEBOOK FUNCTION", file=sys.stderr)
-        return 2
-    from ekfslam_edu.instructor.sandbox_worker import _cells, defining_cells
-    try:
-        cells = _cells(argv[0])
-    except (OSError, ValueError) as exc:
-        print(f"error: {argv[0]}: {exc}", file=sys.stderr)
-        return 2
-    defining = defining_cells(cells, [argv[1]])
-    if not defining:
-        print(f"error: no cell of {argv[0]} defines {argv[1]}", file=sys.stderr)
-        return 1
-    print("\n".join(explain(cells, max(defining), [argv[1]])))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

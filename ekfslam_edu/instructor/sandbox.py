@@ -28,8 +28,8 @@ from pathlib import Path
 
 from ekfslam_edu.course import references
 from ekfslam_edu.instructor.sandbox_enter import (  # noqa: F401 - inside the namespaces: defined there, re-exported
-    MS_BIND, MS_NODEV, MS_NOSUID, MS_PRIVATE, MS_RDONLY, MS_REC, MS_REMOUNT, NOBODY, PACKAGE, _bind, _environment,
-    _mount, enter, installed_copies, set_limits)
+    MS_BIND, MS_NODEV, MS_NOSUID, MS_PRIVATE, MS_RDONLY, MS_REC, MS_REMOUNT, NOBODY, PACKAGE, enter, installed_copies,
+    sandbox_environment, set_limits)
 
 LEVELS = ("namespaces", "none")
 DATA = PACKAGE.parent / "data"
@@ -145,7 +145,7 @@ def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook:
     else:
         cmd = [sys.executable, "-B", "-m", "ekfslam_edu.instructor.sandbox_worker", notebook, json.dumps(names),
                str(to_child), str(to_parent), json.dumps(limits), cells]
-        env, cwd = _environment(str(package)), str(learner)
+        env, cwd = sandbox_environment(str(package)), str(learner)
         own = scratch / "home"                     # matplotlib's and IPython's folders: this sandbox's own
         (own / "ipython").mkdir(parents=True)
         if fontlist:

@@ -100,7 +100,7 @@ def enter(config: dict) -> None:
     os.execve(config["python"], [config["python"], "-B", "-m", "ekfslam_edu.instructor.sandbox_worker",
                                  config["notebook"], json.dumps(config["names"]), str(config["rfd"]),
                                  str(config["wfd"]), json.dumps(limits), config.get("cells", "needed")],
-              _environment("/pkg"))
+              sandbox_environment("/pkg"))
 
 
 def set_limits(limits: dict) -> None:
@@ -115,7 +115,7 @@ def set_limits(limits: dict) -> None:
         resource.setrlimit(resource.RLIMIT_NPROC, (limits["processes"], limits["processes"]))
 
 
-def _environment(package: str) -> dict:
+def sandbox_environment(package: str) -> dict:
     keep = {k: os.environ[k] for k in ("LANG", "LC_ALL") if k in os.environ}
     return {**keep, "PYTHONPATH": package, "HOME": "/home/learner", "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin",
             "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MPLCONFIGDIR": "/tmp", "IPYTHONDIR": "/tmp/ipython"}

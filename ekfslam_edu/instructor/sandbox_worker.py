@@ -26,7 +26,7 @@ class Shell(InteractiveShell):
         return None
 
 
-def _cells(path: str) -> list[str]:
+def notebook_cells(path: str) -> list[str]:
     with open(path, encoding="utf-8") as f:
         nb = json.load(f)
     return ["".join(c.get("source", "")) if isinstance(c.get("source"), list) else str(c.get("source", ""))
@@ -40,7 +40,7 @@ def defining_cells(cells: list[str], names: list[str]) -> list[int]:
 
 
 def run(path: str, names: list[str], every_cell: bool = False) -> dict:
-    cells = _cells(path)
+    cells = notebook_cells(path)
     defining = defining_cells(cells, names)
     last = max(defining) if defining else -1
     run_these = range(last + 1)

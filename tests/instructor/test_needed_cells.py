@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from ekfslam_edu.instructor.needed_cells import main, needed
+from ekfslam_edu.instructor.explain_cells import main
+from ekfslam_edu.instructor.needed_cells import needed
 
 pytest.importorskip("IPython")
 
