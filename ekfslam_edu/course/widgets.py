@@ -124,12 +124,8 @@ def motion_banana_data(k=0.1, b=0.3, steps=30, ds_l=0.09, ds_r=0.11, n_samples=4
         cov = G_xi @ cov @ G_xi.T + G_u @ sigma_u @ G_u.T              # eq. 3, 4 (the robot block of eq. 6)
 
     samples = np.zeros((n_samples, 3))
-    for j in range(n_samples):
-        pose = samples[j]
-        for i in range(steps):
-            e_l, e_r = errors[j, i]
-            pose = motion.odometry_step(pose, ds_l + e_l, ds_r + e_r, b)[0]
-        samples[j] = pose
+    for i in range(steps):                                          # every sample at once, one step at a time
+        samples = motion.odometry_step_batch(samples, ds_l + errors[:, i, 0], ds_r + errors[:, i, 1], b)
     return {"samples": samples, "path": path, "cov": 0.5 * (cov + cov.T)}
 
 

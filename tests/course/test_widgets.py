@@ -74,6 +74,24 @@ def test_banana_samples_are_the_odometry_models_draws():
     np.testing.assert_allclose(d["cov"], G_u @ WheelSlip(0.2).cov(0.09, -0.11) @ G_u.T, rtol=1e-12)
 
 
+def test_banana_samples_over_many_steps_are_each_samples_own_odometry():
+    """All samples are stepped at once: over many steps (with the heading wrapping past ±π) each final pose is
+    still eq. 1 integrated along that sample's own draws, one scalar odometry_step after the other."""
+    from ekfslam_edu.models import motion
+    from ekfslam_edu.models.noise import WheelSlip
+    steps, n = 25, 30
+    d = widgets.motion_banana_data(k=0.3, b=0.2, steps=steps, ds_l=0.02, ds_r=0.16, n_samples=n, seed=7)
+    e = WheelSlip(0.3).sample(np.random.default_rng(7), 0.02, 0.16, size=(n, steps))
+    expected = []
+    for draws in e:
+        pose = np.zeros(3)
+        for el, er in draws:
+            pose = motion.odometry_step(pose, 0.02 + el, 0.16 + er, 0.2)[0]
+        expected.append(pose)
+    assert np.ptp(d["path"][:, 2]) > 5.0                   # the noise-free heading turns through ±π
+    np.testing.assert_allclose(d["samples"], expected, rtol=0, atol=1e-12)
+
+
 def test_banana_ellipse_grows_with_k_and_steps():
     axes = [plotting.ellipse_axes(widgets.motion_banana_data(k=k, steps=10, n_samples=5)["cov"][:2, :2])[0]
             for k in (0.05, 0.1, 0.2)]
