@@ -277,6 +277,55 @@ def test_ch05_experiment_shows_an_overconfident_map():
     assert bad > 3 * good
 
 
+def test_ch05_experiment_runs_both_filters_on_the_world_simulate_mapping_drives():
+    """One world per run feeds both filters: each run is exactly simulate_mapping's for that filter and seed,
+    and simulate_mapping's truth and observations are the seeded loop of eq. 1 and eq. 11 (the original,
+    one filter call after each draw)."""
+    from ekfslam_edu.models import measurement
+    from ekfslam_edu.models.geometry import wrap_angle
+    res = ch05_initialization.mapping_experiment(runs=2, seed=7, steps=90)
+    for name, cls in (("correct", ch05_initialization.EKFSLAM),
+                      ("no cross-covariance", ch05_initialization.NoCrossCovarianceEKFSLAM)):
+        for i in range(2):
+            one = ch05_initialization.simulate_mapping(cls, seed=7 + i, steps=90)
+            np.testing.assert_array_equal(res[name]["pose_nees"][i], one["pose_nees"])
+            np.testing.assert_array_equal(res[name]["landmark_nees"][i],
+                                          [one["landmark_nees"][j] for j in sorted(one["landmark_nees"])])
+
+    class Recorder(ch05_initialization.EKFSLAM):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.calls = []
+
+        def predict(self, ds_l, ds_r, dt=None):
+            self.calls.append(("predict", ds_l, ds_r))
+            super().predict(ds_l, ds_r)
+
+        def update(self, marker_id, r, phi, Q=None):
+            self.calls.append(("update", marker_id, r, phi))
+            return super().update(marker_id, r, phi, Q)
+
+    got = ch05_initialization.simulate_mapping(Recorder, seed=3, steps=60)
+    landmarks = ch05_initialization.room_landmarks()
+    rng, true, b, k = np.random.default_rng(3), np.array([0.0, -2.0, 0.0]), 0.3, 0.08
+    cmd_r, cmd_l = 0.05 + np.pi / 100 * b / 2, 0.05 - np.pi / 100 * b / 2
+    truth, calls = [true], []
+    for step in range(60):
+        ds_r, ds_l = cmd_r * (1 + k * rng.standard_normal()), cmd_l * (1 + k * rng.standard_normal())
+        true = motion.odometry_step(true, ds_l, ds_r, b)[0]
+        calls.append(("predict", cmd_l, cmd_r))
+        if step % 3 == 0:
+            for mid, m in landmarks.items():
+                z, _ = measurement.observe(true, m)
+                if 0.2 < z[0] < 1.8 and abs(z[1]) < np.pi / 3:
+                    calls.append(("update", mid, z[0] + 0.03 * rng.standard_normal(),
+                                  wrap_angle(z[1] + 0.02 * rng.standard_normal())))
+        truth.append(true)
+    np.testing.assert_array_equal(got["truth"], truth)
+    assert sum(c[0] == "update" for c in calls) > 10
+    assert got["filter"].calls == calls
+
+
 # ------------------------------------------------------------------ issue 13: specific mistakes, stubs, earlier exercises
 def test_ch01_G_u_lever_arm_and_G_xi_at_theta():
     def lever_arm_doubled(pose, ds_l, ds_r, b):
