@@ -13,6 +13,7 @@ the ``recommended`` configuration that ``run`` reads; the command is ``fit-noise
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -40,9 +41,11 @@ def wheel_errors(robot: mrclam.MrclamRobot, window: float, stream=None):
     starts = np.arange(s.t[0], s.t[-1] - window, window)
     ia = np.searchsorted(s.t, starts)
     ib = np.minimum(np.searchsorted(s.t, starts + window), s.t.size - 1)
-    good = (ib > ia) & robot.truth_valid(s.t[ia]) & robot.truth_valid(s.t[ib])
+    valid = robot.truth_valid(s.t[np.concatenate([ia, ib])])        # both ends in one call: half the work
+    good = (ib > ia) & valid[:ia.size] & valid[ia.size:]
     ia, ib = ia[good], ib[good]
-    true = np.column_stack(wheel_displacements_between(robot.truth_at(s.t[ia]), robot.truth_at(s.t[ib]), b))
+    ends = robot.truth_at(s.t[np.concatenate([ia, ib])])
+    true = np.column_stack(wheel_displacements_between(ends[:ia.size], ends[ia.size:], b))
     cmd = np.column_stack([cum[0][ib] - cum[0][ia], cum[1][ib] - cum[1][ia]])
     var1 = np.column_stack([sq[0][ib] - sq[0][ia], sq[1][ib] - sq[1][ia]])
     moving = np.all(var1 > 1e-10, axis=1)
@@ -89,6 +92,96 @@ def _nll(sigma, e) -> float:
     return float(np.sum(np.log(sigma) + 0.5 * (e / sigma) ** 2) + 0.5 * e.size * math.log(2 * math.pi))
 
 
+class _FloorModelNll:
+    """``_nll(max(K x, S), e)`` for any ``(K, S)`` in O(log n), for the Nelder–Mead of :func:`fit_scale_model`.
+
+    With ``x ≥ 0`` sorted, the errors with ``x < S/K`` are on the floor (``σ = S``), the rest have ``σ = K x``,
+    so the sum is ``j ln S + ½ Σ_{i<j} e²/S² + (n−j) ln K + Σ_{i≥j} ln x + ½ Σ_{i≥j} (e/x)²/K²`` with
+    prefix sums over the floor and suffix sums over the rest (no cancellation). It is the same function
+    as the element-wise sum, to round-off; an evaluation costs a bisection instead of six passes over ``n``.
+    """
+
+    def __init__(self, x, e):
+        order = np.argsort(x, kind="stable")
+        xs, e2 = x[order], (e * e)[order]
+        pos = xs > 0                                   # x = 0 is always on the floor (S > 0)
+        safe = np.where(pos, xs, 1.0)
+        lx, q = np.where(pos, np.log(safe), 0.0), np.where(pos, e2 / (safe * safe), 0.0)
+        self.n, self.zeros = int(xs.size), int(np.count_nonzero(~pos))
+        self.x = xs.tolist()
+        self.floor_e2 = np.concatenate([[0.0], np.cumsum(e2)]).tolist()
+        self.tail_lx = np.concatenate([np.cumsum(lx[::-1])[::-1], [0.0]]).tolist()
+        self.tail_q = np.concatenate([np.cumsum(q[::-1])[::-1], [0.0]]).tolist()
+        self.const = 0.5 * self.n * math.log(2 * math.pi)
+
+    def __call__(self, p) -> float:
+        K, S = math.exp(p[0]), math.exp(p[1])
+        if not S > 0:
+            return math.inf
+        j = self.n if K == 0 else bisect.bisect_left(self.x, S / K)
+        v = self.const
+        if j:
+            v += j * math.log(S) + 0.5 * self.floor_e2[j] / (S * S)
+        if j < self.n:
+            v += (self.n - j) * math.log(K) + self.tail_lx[j] + 0.5 * self.tail_q[j] / (K * K)
+        return v
+
+
+def _nelder_mead_2d(f, x0, xatol: float, fatol: float, maxiter: int) -> tuple[tuple, float]:
+    """``scipy.optimize.minimize(f, x0, method="Nelder-Mead")`` for two parameters, without numpy per step.
+
+    The same algorithm, step for step and in the same floating-point operations as SciPy's (1.17,
+    non-adaptive, unbounded): initial simplex ``x0`` and ``x0`` with one coordinate × 1.05, reflection 1,
+    expansion 2, contraction ½, shrink ½, the vertices kept stably sorted by ``f`` (NaN last), and SciPy's
+    stop (``max |x_i − x_0| ≤ xatol`` and ``max |f_i − f_0| ≤ fatol``, or ``maxiter`` iterations). On an
+    objective that costs microseconds, SciPy's per-step array work is most of the time;
+    ``tests/evaluation/test_mrclam_fit.py`` checks that both end on the same vertex. Returns ``(x, f(x))``.
+    """
+    def key(v):
+        return (True, 0.0) if v[1] != v[1] else (False, v[1])   # NaN last, as np.argsort
+
+    p0, p1 = float(x0[0]), float(x0[1])
+    sim = [(p0, p1), (1.05 * p0 if p0 != 0 else 0.00025, p1), (p0, 1.05 * p1 if p1 != 0 else 0.00025)]
+    v = sorted(((x, float(f(x))) for x in sim), key=key)          # [(vertex, value)], best first
+    iterations = 1
+    while iterations < maxiter:
+        (a, fa), (b, fb), (w, fw) = v
+        if (abs(b[0] - a[0]) <= xatol and abs(b[1] - a[1]) <= xatol and abs(w[0] - a[0]) <= xatol
+                and abs(w[1] - a[1]) <= xatol and abs(fa - fb) <= fatol and abs(fa - fw) <= fatol):
+            break                                                 # (a NaN anywhere: no stop, as np.max)
+        m0, m1 = (a[0] + b[0]) / 2, (a[1] + b[1]) / 2             # centroid of the two best
+        xr = (2 * m0 - w[0], 2 * m1 - w[1])
+        fxr = float(f(xr))
+        if fxr < fa:
+            xe = (3 * m0 - 2 * w[0], 3 * m1 - 2 * w[1])
+            fxe = float(f(xe))
+            v[2] = (xe, fxe) if fxe < fxr else (xr, fxr)
+        elif fxr < fb:
+            v[2] = (xr, fxr)
+        else:
+            if fxr < fw:                                          # outside contraction
+                xc = (1.5 * m0 - 0.5 * w[0], 1.5 * m1 - 0.5 * w[1])
+                fxc = float(f(xc))
+                shrink = not fxc <= fxr
+                if not shrink:
+                    v[2] = (xc, fxc)
+            else:                                                 # inside contraction
+                xc = (0.5 * m0 + 0.5 * w[0], 0.5 * m1 + 0.5 * w[1])
+                fxc = float(f(xc))
+                shrink = not fxc < fw
+                if not shrink:
+                    v[2] = (xc, fxc)
+            if shrink:
+                for j in (1, 2):
+                    x = v[j][0]
+                    x = (a[0] + 0.5 * (x[0] - a[0]), a[1] + 0.5 * (x[1] - a[1]))
+                    v[j] = (x, float(f(x)))
+        iterations += 1
+        v.sort(key=key)
+    fv = [fx for _, fx in v]
+    return v[0][0], (math.nan if any(fx != fx for fx in fv) else min(fv))
+
+
 def fit_scale_model(x, e, outlier_z: float = OUTLIER_Z, constant: bool = False) -> dict:
     """ML fit of ``σ = max(k x, σ_min)`` (``constant``: ``σ = σ_min``) to residuals ``e``, outliers trimmed.
 
@@ -107,13 +200,10 @@ def fit_scale_model(x, e, outlier_z: float = OUTLIER_Z, constant: bool = False) 
             params = (0.0, f0)                          # the ML constant σ is the RMS
         else:
             k0 = float(np.sqrt(np.mean((ei / np.maximum(xi, 1e-6)) ** 2)))
-
-            def cost(p, xi=xi, ei=ei):
-                return _nll(np.maximum(math.exp(p[0]) * xi, math.exp(p[1])), ei)
-            best = min((optimize.minimize(cost, np.log([k0 * a, f0 * c]), method="Nelder-Mead",
-                                          options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
-                        for a, c in ((1, 0.5), (0.3, 1.0), (0.1, 0.3))), key=lambda r: r.fun)
-            params = (math.exp(best.x[0]), math.exp(best.x[1]))
+            cost = _FloorModelNll(xi, ei)
+            best = min((_nelder_mead_2d(cost, np.log([k0 * a, f0 * c]), xatol=1e-6, fatol=1e-9, maxiter=4000)
+                        for a, c in ((1, 0.5), (0.3, 1.0), (0.1, 0.3))), key=lambda r: r[1])
+            params = (math.exp(best[0][0]), math.exp(best[0][1]))
         sigma = np.maximum(params[0] * x, params[1])
         new = np.abs(e) <= outlier_z * sigma
         if np.array_equal(new, inl):
@@ -209,11 +299,19 @@ def fit_bias_model(x, e, outlier_z: float = OUTLIER_Z) -> dict:
     x, e = np.asarray(x, dtype=float), np.asarray(e, dtype=float)
     designs = {"none": np.zeros((x.size, 0)), "offset": np.ones((x.size, 1)),
                "offset_scale": np.column_stack([np.ones(x.size), x])}
-    fits = {}
+    fits, memo = {}, {}
+
+    def noise_fit(resid):
+        # every design starts from β = 0, and "none" refits what it fitted: the same residuals, bit for bit
+        key = resid.tobytes()
+        if key not in memo:
+            memo[key] = fit_scale_model(x, resid, outlier_z)
+        return memo[key]
+
     for name, A in designs.items():
         beta = np.zeros(A.shape[1])
         for _ in range(8):
-            noise = fit_scale_model(x, e - A @ beta, outlier_z)
+            noise = noise_fit(e - A @ beta)
             if A.shape[1] == 0:
                 break
             w = 1.0 / np.maximum(noise["k"] * np.abs(x), noise["sigma_min"])
@@ -223,7 +321,7 @@ def fit_bias_model(x, e, outlier_z: float = OUTLIER_Z) -> dict:
                 beta = new
                 break
             beta = new
-        noise = fit_scale_model(x, e - A @ beta, outlier_z)
+        noise = noise_fit(e - A @ beta)
         fits[name] = {"beta": beta, "noise": noise}
     inl = np.logical_and.reduce([f["noise"]["inliers"] for f in fits.values()])
     n = int(inl.sum())
