@@ -22,6 +22,15 @@ POSE_DIM = 3
 LANDMARK_DIM = 2
 
 
+def _add_pending(P: np.ndarray, pending: tuple[float, float, int]) -> None:
+    g0, g1, n = pending
+    heading = P[2, 3:n]
+    P[0, 3:n] += g0 * heading
+    P[1, 3:n] += g1 * heading
+    P[3:n, 0] = P[0, 3:n]
+    P[3:n, 1] = P[1, 3:n]
+
+
 class StateStore:
     """The buffers and views of a filter's state (``_mu``, ``_cov``, ``_n``, ``_slots``, ``_error_slots``, ``_head``)."""
 
@@ -29,6 +38,7 @@ class StateStore:
         """Buffers for ``capacity`` landmarks after the pose and the bias block ``bias`` (or ``None``)."""
         self._head = POSE_DIM + (0 if bias is None else bias.dim)   # rows before the first landmark
         size = self._head + LANDMARK_DIM * capacity
+        self._pending, self._cross_bound = None, None   # the predictions' deferred G_ξ product (see _cov)
         self._mu = np.zeros(size)
         self._store = np.zeros(numerics.row_length(size) ** 2)   # Σ: a C-contiguous (ld, ld) array at its start
         ld = numerics.row_length(self._head)
@@ -44,6 +54,39 @@ class StateStore:
         self._scratch = None                    # n x n work space, only for the Joseph form
         self._cross_buffer = np.empty((2, size))   # the prediction's new x, y rows of Σ_ξm
         self._g, self._cross_views = np.zeros((2, 1)), None   # G_ξ's heading column; the views (slam.py)
+
+    # ------------------------------------------------------------ Σ, with the robot-map block brought up to date
+    # A run of predictions multiplies Σ_ξm by G_ξ = I + g e_θᵀ each step (eq. 6). g has no heading entry and the
+    # heading row Σ_θm is left as it is, so k steps are one product, Σ_ξm + (g_1 + … + g_k) Σ_θm: the prediction
+    # (EKFSLAM._predict_blocks) only adds up g in ``_pending``, and every access to ``_cov`` applies the sum
+    # first — the O(n) pass is paid once per observation instead of once per encoder step. ``_P`` is the buffer
+    # itself, for the prediction and the pose block (never deferred).
+    @property
+    def _cov(self) -> np.ndarray:
+        if self._pending is not None:
+            self._apply_pending()
+        self._cross_bound = None                # whoever reads Σ may write it
+        return self._P
+
+    @_cov.setter
+    def _cov(self, value: np.ndarray) -> None:
+        if self._pending is not None:
+            self._apply_pending()
+        self._P, self._cross_bound = value, None
+
+    def _apply_pending(self) -> None:
+        """``Σ_ξm ← Σ_ξm + g Σ_θm`` with the predictions' summed ``g`` (and ``Σ_mξ`` its mirror)."""
+        pending = self._pending
+        self._pending, self._cross_bound = None, None
+        _add_pending(self._P, pending)
+
+    def _current_cov(self) -> np.ndarray:
+        """A copy of Σ with the pending sum applied to the copy: a view that leaves the filter exactly as it was
+        (reading the covariance, as a recorder does, does not change the run's round-off)."""
+        C = self._P[: self._n, : self._n].copy()
+        if self._pending is not None:
+            _add_pending(C, self._pending)
+        return C
 
     def __getstate__(self) -> dict:
         # a copy (copy.deepcopy, pickle) rebuilds the prediction's views of its own Σ (numpy copies views apart)
@@ -67,7 +110,7 @@ class StateStore:
     @property
     def cov(self) -> np.ndarray:
         """A copy of the state covariance ``Σ`` (``(3+2N) x (3+2N)``, plus the bias and error blocks)."""
-        return self._cov[: self._n, : self._n].copy()
+        return self._current_cov()
 
     @property
     def pose(self) -> np.ndarray:
@@ -75,7 +118,7 @@ class StateStore:
 
     @property
     def pose_cov(self) -> np.ndarray:
-        return self._cov[:3, :3].copy()
+        return self._P[:3, :3].copy()           # the pose block is never deferred
 
     @property
     def bias(self) -> dict[str, float]:
@@ -84,7 +127,7 @@ class StateStore:
 
     @property
     def bias_cov(self) -> np.ndarray:
-        return self._cov[3:self._head, 3:self._head].copy()
+        return self._P[3:self._head, 3:self._head].copy()     # not in the deferred block
 
     @property
     def landmark_ids(self) -> list[int]:
@@ -130,7 +173,7 @@ class StateStore:
 
     def landmark_cov(self, marker_id: int) -> np.ndarray:
         i = self.index(marker_id)
-        return self._cov[i:i + 2, i:i + 2].copy()
+        return self._P[i:i + 2, i:i + 2].copy()                # not in the deferred block
 
     def remove_landmark(self, marker_id: int) -> None:
         """Delete a landmark from the state (its rows and columns of ``X`` and ``Σ``, and its error block's if
