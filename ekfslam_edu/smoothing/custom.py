@@ -41,17 +41,24 @@ def odometry_custom_factor(error_fn, i: int, rel, cov_world):
     require_gtsam("odometry_custom_factor")
     rel = np.array(rel, dtype=float)
     noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov_world) + FLOOR * FLOOR * np.eye(3))
+    ki, kj = X(i - 1), X(i)
+    last = [None, None]         # the last (x_i, x_j) and error_fn's answer there: Levenberg–Marquardt asks for
+                                # the error at a trial point, then, once accepted, for it and its Jacobians again
 
     def error(this, values, jacobians):
-        ki, kj = this.keys()[0], this.keys()[1]
         xi, xj = as_array(values.atPose2(ki)), as_array(values.atPose2(kj))
-        e, H_i, H_j = error_fn(xi, xj, rel.copy())
+        at = (xi.tobytes(), xj.tobytes())
+        if last[0] == at:
+            e, H_i, H_j = last[1]
+        else:
+            e, H_i, H_j = (np.array(v, dtype=float) for v in error_fn(xi.copy(), xj.copy(), rel.copy()))
+            last[0], last[1] = at, (e, H_i, H_j)
         if jacobians is not None:
-            jacobians[0] = np.asarray(H_i, dtype=float) @ rotation_block(xi[2])
-            jacobians[1] = np.asarray(H_j, dtype=float) @ rotation_block(xj[2])
-        return np.asarray(e, dtype=float)
+            jacobians[0] = H_i @ rotation_block(xi[2])
+            jacobians[1] = H_j @ rotation_block(xj[2])
+        return e.copy()
 
-    return gtsam.CustomFactor(noise, [X(i - 1), X(i)], error)
+    return gtsam.CustomFactor(noise, [ki, kj], error)
 
 
 def batch_with_odometry(data: GraphData, error_fn, initial_poses=None, max_iterations: int = 50) -> Smoothed:

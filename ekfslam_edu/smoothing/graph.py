@@ -40,7 +40,9 @@ class _Gtsam:
 
     def __getattr__(self, name: str):
         import gtsam
-        return getattr(gtsam, name)
+        value = getattr(gtsam, name)
+        setattr(self, name, value)          # kept: the next lookup is a plain attribute, not this import
+        return value
 
 
 gtsam = _Gtsam()
@@ -121,14 +123,20 @@ def graph_data(events, start, wheelbase, noise, start_cov=None, observations=Non
         odometry = odometry.bound(b)
     data = GraphData(start=start, start_cov=start_cov, wheelbase=b, odometry_model=odometry, sensor=noise.sensor,
                      key_t=[None], observations=[[]])
-    rel, cov, steps = np.zeros(3), np.zeros((3, 3)), 0
+    # eq. 1 on plain floats (``motion.odometry_step_unchecked``'s arithmetic without its arrays); ``cov`` is
+    # rebound, never changed in place, so a sample keeps a reference and all are symmetrised at the end
+    x, y, th, cov, steps, inv_b = 0.0, 0.0, 0.0, np.zeros((3, 3)), 0, 1.0 / b
+    step, odo_cov = motion.odometry_step_scalars, odometry.cov_unchecked
     st, sk, sr, sc = [], [], [], []
     for ev in events:
         kind = ev[0]
         if kind == PREDICT:
             dl, dr, dt = float(ev[1]), float(ev[2]), (float(ev[3]) if len(ev) > 3 and ev[3] is not None else None)
-            rel, G_xi, G_u = motion.odometry_step_unchecked(rel, dl, dr, b)
-            cov = G_xi @ cov @ G_xi.T + G_u @ odometry.cov_unchecked(dl, dr, dt) @ G_u.T
+            x, y, th, ds, c, s = step(x, y, th, dl, dr, b)
+            G_xi = np.array([[1.0, 0.0, -ds * s], [0.0, 1.0, ds * c], [0.0, 0.0, 1.0]])
+            a = ds / (2.0 * b)
+            G_u = np.array([[0.5 * c + a * s, 0.5 * c - a * s], [0.5 * s - a * c, 0.5 * s + a * c], [-inv_b, inv_b]])
+            cov = G_xi @ cov @ G_xi.T + G_u @ odo_cov(dl, dr, dt) @ G_u.T
             steps += 1
         elif kind == FRAME:
             t = float(ev[3])
@@ -137,10 +145,10 @@ def graph_data(events, start, wheelbase, noise, start_cov=None, observations=Non
             if not obs:
                 continue
             if steps > 0:                   # the robot moved since the last keyframe: a new one
-                data.odometry.append((rel, 0.5 * (cov + cov.T)))
+                data.odometry.append((np.array([x, y, th]), 0.5 * (cov + cov.T)))
                 data.key_t.append(t)
                 data.observations.append([])
-                rel, cov, steps = np.zeros(3), np.zeros((3, 3)), 0
+                x, y, th, cov, steps = 0.0, 0.0, 0.0, np.zeros((3, 3)), 0
             data.key_t[-1] = t
             data.observations[-1].extend(obs)
         elif kind == POSE:
@@ -148,8 +156,8 @@ def graph_data(events, start, wheelbase, noise, start_cov=None, observations=Non
                 data.key_t[0] = float(ev[1])
             st.append(float(ev[1]))
             sk.append(len(data.key_t) - 1)
-            sr.append(rel.copy())
-            sc.append(0.5 * (cov + cov.T))
+            sr.append((x, y, th))
+            sc.append(cov)
         else:
             raise ValueError(f"events: unknown event kind {kind!r}")
     if not st:
@@ -157,7 +165,8 @@ def graph_data(events, start, wheelbase, noise, start_cov=None, observations=Non
     if not any(data.observations):
         raise ValueError("events: no usable observation: a factor graph of odometry alone is dead reckoning")
     data.sample_t, data.sample_key = np.asarray(st), np.asarray(sk, dtype=int)
-    data.sample_rel, data.sample_rel_cov = np.asarray(sr).reshape(-1, 3), np.asarray(sc).reshape(-1, 3, 3)
+    sc = np.asarray(sc, dtype=float).reshape(-1, 3, 3)
+    data.sample_rel, data.sample_rel_cov = np.asarray(sr, dtype=float).reshape(-1, 3), 0.5 * (sc + sc.transpose(0, 2, 1))
     return data
 
 
@@ -167,10 +176,13 @@ def rotation_block(theta: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+_FLOOR_COV = FLOOR * FLOOR * np.eye(3)
+
+
 def pose_noise(pose, cov_world):
     """A ``gtsam.noiseModel.Gaussian`` for a ``Pose2`` at ``pose`` whose world-frame error has ``cov_world``."""
     B = rotation_block(float(pose[2])).T
-    return gtsam.noiseModel.Gaussian.Covariance(B @ cov_world @ B.T + FLOOR * FLOOR * np.eye(3))
+    return gtsam.noiseModel.Gaussian.Covariance(B @ cov_world @ B.T + _FLOOR_COV)
 
 
 def observation_noise(r: float, phi: float, sensor):

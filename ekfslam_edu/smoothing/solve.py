@@ -24,6 +24,7 @@ import numpy as np
 
 from ekfslam_edu.smoothing.graph import (L, X, GraphData, as_array, build_graph, compose, gtsam, keyframe_factors,
                                          new_landmarks, pose2, require_gtsam, rotation_block)
+from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.util.validate import finite_scalar
 
 
@@ -103,17 +104,28 @@ def marginals(graph, values, data: GraphData, ids, all_keyframes: bool = True):
 
 
 def samples(data: GraphData, key_poses, key_covs):
-    """The recorded samples: each keyframe composed with the odometry since it (eq. 1), covariance propagated."""
-    N = data.sample_t.size
-    poses, covs = np.empty((N, 3)), np.empty((N, 3, 3))
-    for n in range(N):
-        i, rel = data.sample_key[n], data.sample_rel[n]
-        p = key_poses[i]
-        poses[n] = compose(p, rel)
-        c, s = math.cos(p[2]), math.sin(p[2])
-        J = np.array([[1.0, 0.0, -s * rel[0] - c * rel[1]], [0.0, 1.0, c * rel[0] - s * rel[1]], [0.0, 0.0, 1.0]])
-        R = rotation_block(float(p[2]))
-        covs[n] = J @ key_covs[i] @ J.T + R @ data.sample_rel_cov[n] @ R.T
+    """The recorded samples: each keyframe composed with the odometry since it (eq. 1), covariance propagated.
+
+    All samples at once; each keyframe's cos and sin taken once (``math``, as :func:`graph.compose` does), the
+    rest the same arithmetic as ``compose`` and ``J Σ_i Jᵀ + R Σ_rel Rᵀ`` sample by sample."""
+    key_poses, key_covs = np.asarray(key_poses, dtype=float), np.asarray(key_covs, dtype=float)
+    k, rel = np.asarray(data.sample_key, dtype=int), np.asarray(data.sample_rel, dtype=float).reshape(-1, 3)
+    theta = key_poses[:, 2]
+    c = np.array([math.cos(v) for v in theta])[k]
+    s = np.array([math.sin(v) for v in theta])[k]
+    p = key_poses[k]
+    poses = np.empty((k.size, 3))
+    poses[:, 0] = p[:, 0] + c * rel[:, 0] - s * rel[:, 1]
+    poses[:, 1] = p[:, 1] + s * rel[:, 0] + c * rel[:, 1]
+    poses[:, 2] = wrap_angle(p[:, 2] + rel[:, 2])
+    J = np.zeros((k.size, 3, 3))
+    J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = 1.0
+    J[:, 0, 2] = -s * rel[:, 0] - c * rel[:, 1]
+    J[:, 1, 2] = c * rel[:, 0] - s * rel[:, 1]
+    R = np.zeros((k.size, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    RT, JT = R.transpose(0, 2, 1), J.transpose(0, 2, 1)
+    covs = J @ key_covs[k] @ JT + R @ np.asarray(data.sample_rel_cov, dtype=float).reshape(-1, 3, 3) @ RT
     return poses, covs
 
 
@@ -195,15 +207,24 @@ def fixed_lag(data: GraphData, lag: float, incremental: bool = False) -> Smoothe
         smoother = gtsam.IncrementalFixedLagSmoother(lag, params)
     else:
         smoother = gtsam.BatchFixedLagSmoother(lag)
-    known, pose = set(), data.start
+    known, map_keys, pose = set(), [], data.start
     K = data.n_keyframes
+    key_t = [float(v) for v in data.key_t]
+    in_order = bool(np.all(np.diff(key_t) >= 0)) if K > 1 else True
     key_poses, window = np.empty((K, 3)), []
     for i in range(K):
-        t = float(data.key_t[i])
-        leaving = [j for j in window if data.key_t[j] < t - lag]       # marginalised by this update
-        for j in leaving:                                               # their estimate before it
+        t = key_t[i]
+        if in_order:                                   # the window's oldest poses leave first
+            n = 0
+            while n < len(window) and key_t[window[n]] < t - lag:
+                n += 1
+            leaving, window = window[:n], window[n:]
+        else:
+            leaving = [j for j in window if key_t[j] < t - lag]
+            window = [j for j in window if key_t[j] >= t - lag]
+        for j in leaving:                              # marginalised by this update: their estimate before it
             key_poses[j] = as_array(smoother.calculateEstimatePose2(X(j)))
-        window = [j for j in window if j not in leaving] + [i]
+        window.append(i)
         factors, values, stamps = keyframe_factors(data, i), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap()
         if i > 0:
             pose = compose(pose, data.odometry[i - 1][0])
@@ -212,8 +233,9 @@ def fixed_lag(data: GraphData, lag: float, incremental: bool = False) -> Smoothe
         for mid, m in new_landmarks(data, i, pose, known).items():
             values.insert(L(mid), gtsam.Point2(float(m[0]), float(m[1])))
             known.add(mid)
-        for mid in known:                              # the map never leaves the window
-            stamps.insert((L(mid), t))
+            map_keys.append(L(mid))
+        for key in map_keys:                           # the map never leaves the window
+            stamps.insert((key, t))
         smoother.update(factors, values, stamps)
         pose = as_array(smoother.calculateEstimatePose2(X(i)))
     estimate = smoother.calculateEstimate()

@@ -147,3 +147,37 @@ def test_a_hand_written_odometry_factor_gives_gtsams_answer_and_a_wrong_jacobian
     assert np.abs(wrong.key_poses - ref.key_poses).max() > 1e-3
     with pytest.raises(ValueError, match="xi"):
         custom.odometry_error((0, 0), (0, 0, 0), (0, 0, 0))
+
+
+def test_the_odometry_between_keyframes_and_the_samples_match_the_step_by_step_equations():
+    """``graph_data`` composes eq. 1 on floats and ``samples`` composes every sample at once: both against the
+    literal step-by-step products (``motion.odometry_step_unchecked``, ``compose``, ``J Σ Jᵀ + R Σ_rel Rᵀ``)."""
+    events = noise_free_events(steps=40, every=4)
+    data = graph.graph_data(events, (0.1, -0.2, 0.3), B, NOISE, start_cov=START_COV)
+    odometry = data.odometry_model
+    rel, cov, expected = np.zeros(3), np.zeros((3, 3)), []
+    for ev in events:                                  # the keyframes' relative poses, one step at a time
+        if ev[0] == PREDICT:
+            rel, G_xi, G_u = motion.odometry_step_unchecked(rel, ev[1], ev[2], B)
+            cov = G_xi @ cov @ G_xi.T + G_u @ odometry.cov_unchecked(ev[1], ev[2], None) @ G_u.T
+        elif ev[0] == FRAME and not np.allclose(rel, 0.0):
+            expected.append((rel, cov))
+            rel, cov = np.zeros(3), np.zeros((3, 3))
+    assert len(data.odometry) == len(expected) == data.n_keyframes - 1
+    for (r, c), (r_ref, c_ref) in zip(data.odometry, expected, strict=True):
+        assert np.allclose(r, r_ref, rtol=0, atol=1e-14) and np.allclose(c, c_ref, rtol=1e-12, atol=1e-18)
+        assert np.array_equal(c, c.T)
+    rng = np.random.default_rng(2)
+    key_poses = rng.normal(0.0, 1.0, (data.n_keyframes, 3))
+    key_poses[:, 2] = np.pi - 0.1 * rng.random(data.n_keyframes)      # headings the sample's turn takes past π
+    A = rng.normal(0.0, 0.1, (data.n_keyframes, 3, 3))
+    key_covs = A @ A.transpose(0, 2, 1)
+    poses, covs = solve.samples(data, key_poses, key_covs)
+    for n in range(data.sample_t.size):
+        i, r = data.sample_key[n], data.sample_rel[n]
+        p = key_poses[i]
+        c, s = math.cos(p[2]), math.sin(p[2])
+        J = np.array([[1.0, 0.0, -s * r[0] - c * r[1]], [0.0, 1.0, c * r[0] - s * r[1]], [0.0, 0.0, 1.0]])
+        R = graph.rotation_block(float(p[2]))
+        assert np.allclose(poses[n], graph.compose(p, r), rtol=0, atol=1e-14)
+        assert np.allclose(covs[n], J @ key_covs[i] @ J.T + R @ data.sample_rel_cov[n] @ R.T, rtol=1e-12, atol=1e-16)
