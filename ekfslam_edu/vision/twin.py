@@ -16,6 +16,7 @@ bring the twin's corner-residual RMS and range bias within ±30 % of the real ph
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -135,6 +136,30 @@ def measure_front_end(image, K, dist, spec: BoardSpec = PHOTO_BOARD, edge_offset
 
 
 # ------------------------------------------------------------------ rendering the twin
+@lru_cache(maxsize=4)
+def _chessboard_mask(spec: BoardSpec, res: float, margin: tuple) -> np.ndarray:
+    """The black chessboard squares of :func:`board_ink_mask` (no markers yet), read-only: the same for every
+    render of a board at one texel size, so computed once."""
+    ml, mt, mr, mb = margin
+    W = spec.squares_x * spec.square_length
+    H = spec.squares_y * spec.square_length
+    x0, y0 = -ml, -mt
+    w, h = int(round((W + ml + mr) / res)), int(round((H + mt + mb) / res))
+    ys = y0 + (np.arange(h) + 0.5) * res
+    xs = x0 + (np.arange(w) + 0.5) * res
+    col = np.floor(xs / spec.square_length).astype(int)
+    row = np.floor(ys / spec.square_length).astype(int)
+    inside = (col[None, :] >= 0) & (col[None, :] < spec.squares_x) & (row[:, None] >= 0) & (row[:, None] < spec.squares_y)
+    objp = [np.asarray(p, float).reshape(4, 3) for p in spec.board().getObjPoints()]
+    marker_sq = {(int(p[:, 0].mean() // spec.square_length), int(p[:, 1].mean() // spec.square_length)) for p in objp}
+    black = np.ones((spec.squares_y, spec.squares_x), bool)
+    for cx, cy in marker_sq:
+        black[cy, cx] = False
+    mask = inside & black[np.clip(row, 0, spec.squares_y - 1)[:, None], np.clip(col, 0, spec.squares_x - 1)[None, :]]
+    mask.flags.writeable = False
+    return mask
+
+
 def board_ink_mask(spec: BoardSpec, res: float, margin=(0.02, 0.02, 0.02, 0.06), marker_offsets=None):
     """Ideal ink mask of the board printed on a sheet: ``(mask (H, W) bool, origin (x0, y0))``.
 
@@ -149,16 +174,9 @@ def board_ink_mask(spec: BoardSpec, res: float, margin=(0.02, 0.02, 0.02, 0.06),
     w, h = int(round((W + ml + mr) / res)), int(round((H + mt + mb) / res))
     ys = y0 + (np.arange(h) + 0.5) * res
     xs = x0 + (np.arange(w) + 0.5) * res
-    col = np.floor(xs / spec.square_length).astype(int)
-    row = np.floor(ys / spec.square_length).astype(int)
-    inside = (col[None, :] >= 0) & (col[None, :] < spec.squares_x) & (row[:, None] >= 0) & (row[:, None] < spec.squares_y)
     board = spec.board()
     objp = [np.asarray(p, float).reshape(4, 3) for p in board.getObjPoints()]
-    marker_sq = {(int(p[:, 0].mean() // spec.square_length), int(p[:, 1].mean() // spec.square_length)) for p in objp}
-    black = np.ones((spec.squares_y, spec.squares_x), bool)
-    for cx, cy in marker_sq:
-        black[cy, cx] = False
-    mask = inside & black[np.clip(row, 0, spec.squares_y - 1)[:, None], np.clip(col, 0, spec.squares_x - 1)[None, :]]
+    mask = _chessboard_mask(spec, float(res), tuple(float(m) for m in margin)).copy()
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, spec.dictionary_name))
     cells = d.markerSize + 2
     for mid, P in zip(np.asarray(board.getIds()).reshape(-1), objp, strict=True):
@@ -201,18 +219,35 @@ def photo_rays(ss: int = 3) -> np.ndarray:
     return rays
 
 
-def render_board_view(K, dist, size, rvec, tvec, rng, spec: BoardSpec = PHOTO_BOARD,
-                      image_model: ImageModel = TWIN_IMAGE_MODEL, print_model: PrintModel = TWIN_PRINT_MODEL,
-                      ss: int = 3, res: float = 0.0001) -> np.ndarray:
-    """The twin of one photo: the board on paper on a table seen at ``(rvec, tvec)`` → uint8 image (after JPEG).
+#: The optics of the last few renders (:func:`_board_exposure`), by their inputs and the generator's state.
+_EXPOSURES: OrderedDict = OrderedDict()
+_EXPOSURES_KEPT = 8
 
-    Supersampled ``ss``×``ss`` ray casting through the distortion, the print model's reflectance (texel
-    ``res``), a wooden table around the sheet, smooth uneven light, then :func:`ekfslam_edu.vision.imaging.sensor_image`
-    and JPEG at the image model's quality.
+
+def _board_exposure(K, dist, size, rvec, tvec, rng, spec: BoardSpec, print_model: PrintModel, ss: int,
+                    res: float) -> np.ndarray:
+    """The optics of :func:`render_board_view`: the linear exposure (float32, 1 = lit white paper) before the
+    camera's image model, drawing the print's, the table's and the light's randomness from ``rng``.
+
+    A pure function of its arguments and ``rng``'s state, so it is kept for the last few calls: called again
+    with the same inputs and a generator in the same state, it returns the same (read-only) array and leaves
+    the generator in the state the computation would have. That is how notebook 13's second twin set
+    (another image model, the same seed) and its seeded crops reuse the first set's renders.
     """
     K = np.asarray(K, float)
     dist = np.asarray(dist, float).reshape(-1)
     width, height = size
+    key = None
+    if isinstance(rng, np.random.Generator):
+        key = (repr(rng.bit_generator.state), K.tobytes(), dist.tobytes(), int(width), int(height),
+               np.asarray(rvec, float).tobytes(), np.asarray(tvec, float).tobytes(), spec, print_model, int(ss),
+               float(res))
+        hit = _EXPOSURES.get(key)
+        if hit is not None:
+            _EXPOSURES.move_to_end(key)
+            exposure, state_after = hit
+            rng.bit_generator.state = state_after
+            return exposure
     offsets = None
     if print_model.registration_sigma > 0:
         ids = np.asarray(spec.board().getIds()).reshape(-1)
@@ -240,6 +275,26 @@ def render_board_view(K, dist, size, rvec, tvec, rng, spec: BoardSpec = PHOTO_BO
     rad = cv2.resize(rad, (width, height), interpolation=cv2.INTER_AREA)
     light = 1.0 + smooth_noise(rng, (height, width), 250.0, 0.03)
     exposure = rad / np.float32(print_model.paper_reflectance) * light
+    if key is not None:
+        exposure.flags.writeable = False
+        _EXPOSURES[key] = (exposure, rng.bit_generator.state)
+        while len(_EXPOSURES) > _EXPOSURES_KEPT:
+            _EXPOSURES.popitem(last=False)
+    return exposure
+
+
+def render_board_view(K, dist, size, rvec, tvec, rng, spec: BoardSpec = PHOTO_BOARD,
+                      image_model: ImageModel = TWIN_IMAGE_MODEL, print_model: PrintModel = TWIN_PRINT_MODEL,
+                      ss: int = 3, res: float = 0.0001) -> np.ndarray:
+    """The twin of one photo: the board on paper on a table seen at ``(rvec, tvec)`` → uint8 image (after JPEG).
+
+    Supersampled ``ss``×``ss`` ray casting through the distortion, the print model's reflectance (texel
+    ``res``), a wooden table around the sheet, smooth uneven light (:func:`_board_exposure`, which keeps its
+    last few results), then :func:`ekfslam_edu.vision.imaging.sensor_image` and JPEG at the image model's quality.
+    """
+    K = np.asarray(K, float)
+    width, height = size
+    exposure = _board_exposure(K, dist, size, rvec, tvec, rng, spec, print_model, ss, res)
     vig = vignette_map(width, height, K[0, 2], K[1, 2], image_model.vignetting)
     img = sensor_image(exposure, image_model, rng, vignette=vig)
     return jpeg_roundtrip(img, image_model.jpeg_quality)

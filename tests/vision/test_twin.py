@@ -68,3 +68,26 @@ def test_photo_rays_are_the_lens_rays_and_read_only():
         uv = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), K, dist)[0].reshape(2)
         np.testing.assert_allclose(uv, [(j + 0.5) / 2 - 0.5, (i + 0.5) / 2 - 0.5], rtol=0, atol=1e-3)
     assert twin.photo_rays(ss=2) is not rays and np.shares_memory(twin.photo_rays(ss=2), rays)   # one array, cached
+
+
+def test_a_kept_render_is_the_render_and_leaves_the_generator_where_rendering_would():
+    """``_board_exposure`` keeps its last results by inputs and generator state: a second set with the same seed
+    and another image model gets the same images and generator states as with nothing kept."""
+    K, dist, size = twin.photo_camera()
+    rvec, tvec = np.array([-0.4, 0.1, 0.4]), np.array([-0.02, -0.21, 0.40])
+    linear = dataclasses.replace(twin.TWIN_IMAGE_MODEL, tone_gamma=1.0)
+
+    def two(image_model):
+        rng = np.random.default_rng(5)
+        imgs = [twin.render_board_view(K, dist, size, rvec, tvec, rng, image_model=image_model, ss=1) for _ in (0, 1)]
+        return imgs, rng.random()
+
+    twin._EXPOSURES.clear()
+    fresh, after_fresh = two(linear)
+    twin._EXPOSURES.clear()
+    two(twin.TWIN_IMAGE_MODEL)                      # fills the store
+    kept, after_kept = two(linear)                  # the exposures come from the store
+    assert after_kept == after_fresh
+    assert all(np.array_equal(a, b) for a, b in zip(fresh, kept, strict=True))
+    assert not np.array_equal(fresh[0], fresh[1])   # the second render drew new randomness
+    assert all(not e[0].flags.writeable for e in twin._EXPOSURES.values())
