@@ -76,7 +76,7 @@ def test_the_product_really_waits_and_every_view_sees_it_applied():
 
 def test_reading_the_views_between_predictions_leaves_the_run_bit_identical():
     def read(f):                                           # what a recorder or a plot reads after every step
-        f.cov, f.pose_cov, f.mean, f.landmarks
+        _ = f.cov, f.pose_cov, f.mean, f.landmarks
         if f.landmark_ids:
             f.landmark_cov(f.landmark_ids[0])
 
