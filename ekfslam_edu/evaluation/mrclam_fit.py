@@ -127,61 +127,6 @@ class _FloorModelNll:
         return v
 
 
-def _nelder_mead_2d(f, x0, xatol: float, fatol: float, maxiter: int) -> tuple[tuple, float]:
-    """``scipy.optimize.minimize(f, x0, method="Nelder-Mead")`` for two parameters, without numpy per step.
-
-    The same algorithm, step for step and in the same floating-point operations as SciPy's (1.17,
-    non-adaptive, unbounded): initial simplex ``x0`` and ``x0`` with one coordinate × 1.05, reflection 1,
-    expansion 2, contraction ½, shrink ½, the vertices kept stably sorted by ``f`` (NaN last), and SciPy's
-    stop (``max |x_i − x_0| ≤ xatol`` and ``max |f_i − f_0| ≤ fatol``, or ``maxiter`` iterations). On an
-    objective that costs microseconds, SciPy's per-step array work is most of the time;
-    ``tests/evaluation/test_mrclam_fit.py`` checks that both end on the same vertex. Returns ``(x, f(x))``.
-    """
-    def key(v):
-        return (True, 0.0) if v[1] != v[1] else (False, v[1])   # NaN last, as np.argsort
-
-    p0, p1 = float(x0[0]), float(x0[1])
-    sim = [(p0, p1), (1.05 * p0 if p0 != 0 else 0.00025, p1), (p0, 1.05 * p1 if p1 != 0 else 0.00025)]
-    v = sorted(((x, float(f(x))) for x in sim), key=key)          # [(vertex, value)], best first
-    iterations = 1
-    while iterations < maxiter:
-        (a, fa), (b, fb), (w, fw) = v
-        if (abs(b[0] - a[0]) <= xatol and abs(b[1] - a[1]) <= xatol and abs(w[0] - a[0]) <= xatol
-                and abs(w[1] - a[1]) <= xatol and abs(fa - fb) <= fatol and abs(fa - fw) <= fatol):
-            break                                                 # (a NaN anywhere: no stop, as np.max)
-        m0, m1 = (a[0] + b[0]) / 2, (a[1] + b[1]) / 2             # centroid of the two best
-        xr = (2 * m0 - w[0], 2 * m1 - w[1])
-        fxr = float(f(xr))
-        if fxr < fa:
-            xe = (3 * m0 - 2 * w[0], 3 * m1 - 2 * w[1])
-            fxe = float(f(xe))
-            v[2] = (xe, fxe) if fxe < fxr else (xr, fxr)
-        elif fxr < fb:
-            v[2] = (xr, fxr)
-        else:
-            if fxr < fw:                                          # outside contraction
-                xc = (1.5 * m0 - 0.5 * w[0], 1.5 * m1 - 0.5 * w[1])
-                fxc = float(f(xc))
-                shrink = not fxc <= fxr
-                if not shrink:
-                    v[2] = (xc, fxc)
-            else:                                                 # inside contraction
-                xc = (0.5 * m0 + 0.5 * w[0], 0.5 * m1 + 0.5 * w[1])
-                fxc = float(f(xc))
-                shrink = not fxc < fw
-                if not shrink:
-                    v[2] = (xc, fxc)
-            if shrink:
-                for j in (1, 2):
-                    x = v[j][0]
-                    x = (a[0] + 0.5 * (x[0] - a[0]), a[1] + 0.5 * (x[1] - a[1]))
-                    v[j] = (x, float(f(x)))
-        iterations += 1
-        v.sort(key=key)
-    fv = [fx for _, fx in v]
-    return v[0][0], (math.nan if any(fx != fx for fx in fv) else min(fv))
-
-
 def fit_scale_model(x, e, outlier_z: float = OUTLIER_Z, constant: bool = False) -> dict:
     """ML fit of ``σ = max(k x, σ_min)`` (``constant``: ``σ = σ_min``) to residuals ``e``, outliers trimmed.
 
@@ -201,9 +146,10 @@ def fit_scale_model(x, e, outlier_z: float = OUTLIER_Z, constant: bool = False) 
         else:
             k0 = float(np.sqrt(np.mean((ei / np.maximum(xi, 1e-6)) ** 2)))
             cost = _FloorModelNll(xi, ei)
-            best = min((_nelder_mead_2d(cost, np.log([k0 * a, f0 * c]), xatol=1e-6, fatol=1e-9, maxiter=4000)
-                        for a, c in ((1, 0.5), (0.3, 1.0), (0.1, 0.3))), key=lambda r: r[1])
-            params = (math.exp(best[0][0]), math.exp(best[0][1]))
+            best = min((optimize.minimize(cost, np.log([k0 * a, f0 * c]), method="Nelder-Mead",
+                                          options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
+                        for a, c in ((1, 0.5), (0.3, 1.0), (0.1, 0.3))), key=lambda r: r.fun)
+            params = (math.exp(best.x[0]), math.exp(best.x[1]))
         sigma = np.maximum(params[0] * x, params[1])
         new = np.abs(e) <= outlier_z * sigma
         if np.array_equal(new, inl):
