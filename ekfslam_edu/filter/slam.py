@@ -241,47 +241,11 @@ class EKFSLAM(StateStore):
         r11, r22 = q11 + q12 * g1 + (u10 * t10 + u11 * t11), p22 + (t21 - t20) * ib
         if not math.isfinite(x + y + th + r00 + r01 + r02 + r11 + r12 + r22 + g0 + g1):   # a finite sum: all finite
             self._refuse_prediction(ds_l, ds_r, x, y, th, r00, r01, r02, r11, r12, r22, g0, g1)
-        if n > 3 and not self._defer_cross(g0, g1, n):              # eq. 6, robot-map block
-            self._cross_now(ds_l, ds_r, g0, g1, n, P)
+        if n > 3 and not self._defer_cross(g0, g1, n) and not self._cross_now(g0, g1, n):    # eq. 6, robot-map
+            self._refuse_prediction(ds_l, ds_r, *self._cross_buffer[:, :n - 3].ravel().tolist())
         mu[0], mu[1], mu[2] = x, y, th
         P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2] = r00, r01, r02, r11, r12, r22
         P[1, 0], P[2, 0], P[2, 1] = r01, r02, r12
-
-    def _cross_now(self, ds_l: float, ds_r: float, g0: float, g1: float, n: int, P: np.ndarray) -> None:
-        """``Σ_ξm ← G_ξ Σ_ξm`` applied now (after the pending sum), in a buffer: refused if any entry overflows."""
-        if self._pending is not None:
-            self._apply_pending()
-        views = self._cross_views
-        if views is None or views[0] != n or views[1] is not P:  # the views change only as the state grows
-            buf = self._cross_buffer[:, :n - 3]
-            views = self._cross_views = (n, P, buf, buf.T, P[2, 3:n], P[:2, 3:n], P[3:n, :2])
-        _, _, buf, buf_t, heading_row, top, left = views
-        g = self._g
-        g[0, 0], g[1, 0] = g0, g1
-        with np.errstate(over="ignore", invalid="ignore"):
-            np.multiply(g, heading_row, out=buf)
-            buf += top
-            total = np.add.reduce(buf, axis=None)
-        if not math.isfinite(total):                        # a finite sum: all finite (else look at each)
-            self._refuse_prediction(ds_l, ds_r, *buf.ravel().tolist())
-        top[...] = buf
-        left[...] = buf_t
-        self._cross_bound = None
-
-    def _defer_cross(self, g0: float, g1: float, n: int) -> bool:
-        """Add ``g`` to the pending sum if ``|Σ_ξm| + |Σ g| |Σ_θm|`` (entry by entry, bounded by the maxima at the
-        last application) is finite, so applying it later cannot overflow; else leave it to be applied now."""
-        bound = self._cross_bound
-        if bound is None:                       # Σ was read (maybe written) since: the maxima are re-read
-            if self._pending is not None:
-                self._apply_pending()
-            bound = self._cross_bound = (float(np.abs(self._P[:2, 3:n]).max()), float(np.abs(self._P[2, 3:n]).max()))
-        pending = self._pending
-        a0, a1 = (g0, g1) if pending is None else (pending[0] + g0, pending[1] + g1)
-        if not math.isfinite(bound[0] + max(abs(a0), abs(a1)) * bound[1]):
-            return False
-        self._pending = (a0, a1, n)
-        return True
 
     # ------------------------------------------------------------ update / augmentation
     def refusal(self, r: float, phi: float, new: bool = True) -> tuple[str, str] | None:

@@ -12,6 +12,8 @@ is the filter on top.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ekfslam_edu.filter import numerics
@@ -53,7 +55,7 @@ class StateStore:
         self._error_slots: dict[int, int] = {}   # marker id -> slot of that landmark's error block, if it has one
         self._scratch = None                    # n x n work space, only for the Joseph form
         self._cross_buffer = np.empty((2, size))   # the prediction's new x, y rows of Σ_ξm
-        self._g, self._cross_views = np.zeros((2, 1)), None   # G_ξ's heading column; the views (slam.py)
+        self._g, self._cross_views = np.zeros((2, 1)), None   # G_ξ's heading column; the views (_cross_now)
 
     # ------------------------------------------------------------ Σ, with the robot-map block brought up to date
     # A run of predictions multiplies Σ_ξm by G_ξ = I + g e_θᵀ each step (eq. 6). g has no heading entry and the
@@ -87,6 +89,44 @@ class StateStore:
         if self._pending is not None:
             _add_pending(C, self._pending)
         return C
+
+    def _defer_cross(self, g0: float, g1: float, n: int) -> bool:
+        """Add the prediction's ``g`` to the pending sum if ``|Σ_ξm| + |Σ g| |Σ_θm|`` (entry by entry, bounded by
+        the maxima at the last application) is finite, so applying it later cannot overflow; else ``False``."""
+        bound = self._cross_bound
+        if bound is None:                       # Σ was read (maybe written) since: the maxima are re-read
+            if self._pending is not None:
+                self._apply_pending()
+            bound = self._cross_bound = (float(np.abs(self._P[:2, 3:n]).max()), float(np.abs(self._P[2, 3:n]).max()))
+        pending = self._pending
+        a0, a1 = (g0, g1) if pending is None else (pending[0] + g0, pending[1] + g1)
+        if not math.isfinite(bound[0] + max(abs(a0), abs(a1)) * bound[1]):
+            return False
+        self._pending = (a0, a1, n)
+        return True
+
+    def _cross_now(self, g0: float, g1: float, n: int) -> bool:
+        """``Σ_ξm ← G_ξ Σ_ξm`` applied now (after the pending sum) through a buffer; ``False``, with Σ_ξm left as
+        it was and the new rows in ``_cross_buffer``, if any entry overflows."""
+        if self._pending is not None:
+            self._apply_pending()
+        P, views = self._P, self._cross_views
+        if views is None or views[0] != n or views[1] is not P:  # the views change only as the state grows
+            buf = self._cross_buffer[:, :n - 3]
+            views = self._cross_views = (n, P, buf, buf.T, P[2, 3:n], P[:2, 3:n], P[3:n, :2])
+        _, _, buf, buf_t, heading_row, top, left = views
+        g = self._g
+        g[0, 0], g[1, 0] = g0, g1
+        with np.errstate(over="ignore", invalid="ignore"):
+            np.multiply(g, heading_row, out=buf)
+            buf += top
+            total = np.add.reduce(buf, axis=None)
+        if not math.isfinite(total):                        # a finite sum: all finite (else look at each)
+            return False
+        top[...] = buf
+        left[...] = buf_t
+        self._cross_bound = None
+        return True
 
     def __getstate__(self) -> dict:
         # a copy (copy.deepcopy, pickle) rebuilds the prediction's views of its own Σ (numpy copies views apart)
