@@ -1,4 +1,4 @@
-"""Checks for notebook 05 (new landmarks, eq. 17-20); its experiment is :mod:`ekfslam_edu.exercises.ch05_mapping`.
+"""Checks for notebook 05 (new landmarks, eq. 17-20); its experiment is :mod:`ekfslam_edu.course.mapping_study`.
 
 Exercises:
 

@@ -7,7 +7,8 @@ from checking import fails
 from ekfslam_edu.models import measurement, motion
 from ekfslam_edu.filter import textbook
 from ekfslam_edu.exercises import ExerciseFailed
-from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization, ch05_mapping
+from ekfslam_edu.course import mapping_study
+from ekfslam_edu.exercises import ch01_motion, ch02_prediction, ch04_update, ch05_initialization
 from ekfslam_edu.models.geometry import wrap_angle
 
 
@@ -259,7 +260,7 @@ def test_ch05_variant_filter_zeroes_only_the_new_cross_covariance():
         f.predict(0.1, 0.12)
         f.update(2, 1.5, -0.3)
         return f
-    good, bad = run(ch05_mapping.EKFSLAM), run(ch05_mapping.NoCrossCovarianceEKFSLAM)
+    good, bad = run(mapping_study.EKFSLAM), run(mapping_study.NoCrossCovarianceEKFSLAM)
     i = bad.index(2)
     assert np.all(bad.cov[i:i + 2, :i] == 0.0) and np.all(bad.cov[:3, 3:5] == 0.0)
     assert np.all(np.abs(good.cov[i:i + 2, :3]) > 0)
@@ -270,7 +271,7 @@ def test_ch05_variant_filter_zeroes_only_the_new_cross_covariance():
 
 
 def test_ch05_experiment_shows_an_overconfident_map():
-    res = ch05_mapping.mapping_experiment(runs=3, steps=200)
+    res = mapping_study.mapping_experiment(runs=3, steps=200)
     good = res["correct"]["landmark_nees"].mean()
     bad = res["no cross-covariance"]["landmark_nees"].mean()
     assert good < 4.0            # a consistent 2-dof NEES averages 2
@@ -283,16 +284,16 @@ def test_ch05_experiment_runs_both_filters_on_the_world_simulate_mapping_drives(
     one filter call after each draw)."""
     from ekfslam_edu.models import measurement
     from ekfslam_edu.models.geometry import wrap_angle
-    res = ch05_mapping.mapping_experiment(runs=2, seed=7, steps=90)
-    for name, cls in (("correct", ch05_mapping.EKFSLAM),
-                      ("no cross-covariance", ch05_mapping.NoCrossCovarianceEKFSLAM)):
+    res = mapping_study.mapping_experiment(runs=2, seed=7, steps=90)
+    for name, cls in (("correct", mapping_study.EKFSLAM),
+                      ("no cross-covariance", mapping_study.NoCrossCovarianceEKFSLAM)):
         for i in range(2):
-            one = ch05_mapping.simulate_mapping(cls, seed=7 + i, steps=90)
+            one = mapping_study.simulate_mapping(cls, seed=7 + i, steps=90)
             np.testing.assert_array_equal(res[name]["pose_nees"][i], one["pose_nees"])
             np.testing.assert_array_equal(res[name]["landmark_nees"][i],
                                           [one["landmark_nees"][j] for j in sorted(one["landmark_nees"])])
 
-    class Recorder(ch05_mapping.EKFSLAM):
+    class Recorder(mapping_study.EKFSLAM):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             self.calls = []
@@ -305,8 +306,8 @@ def test_ch05_experiment_runs_both_filters_on_the_world_simulate_mapping_drives(
             self.calls.append(("update", marker_id, r, phi))
             return super().update(marker_id, r, phi, Q)
 
-    got = ch05_mapping.simulate_mapping(Recorder, seed=3, steps=60)
-    landmarks = ch05_mapping.room_landmarks()
+    got = mapping_study.simulate_mapping(Recorder, seed=3, steps=60)
+    landmarks = mapping_study.room_landmarks()
     rng, true, b, k = np.random.default_rng(3), np.array([0.0, -2.0, 0.0]), 0.3, 0.08
     cmd_r, cmd_l = 0.05 + np.pi / 100 * b / 2, 0.05 - np.pi / 100 * b / 2
     truth, calls = [true], []
