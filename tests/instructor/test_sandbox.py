@@ -186,8 +186,8 @@ def probe():
                     f.write("x")
                 time.sleep(0.1)
         os._exit(0)
-    while True:
-        pass
+    while True:                                # never answers (asleep: the wall limit, not the CPU one)
+        time.sleep(1)
 """)
     log = p.scratch / "learner" / "daemon.log"
     try:
