@@ -158,8 +158,9 @@ class GeometricAssociation(Association):
     """Shared parameters of the id-free rules: the χ²(2) gate, the new-landmark threshold α and the
     likelihood-ratio (ambiguity) test."""
 
-    def __init__(self, gate_probability=0.99, alpha=None, quality="default", first_new_id=0,
-                 ambiguity_ratio=None):
+    def __init__(self, gate_probability: float = 0.99, alpha: float | None = None,
+                 quality: LandmarkQuality | str | None = "default", first_new_id: int = 0,
+                 ambiguity_ratio: float | None = None):
         self.gate_probability = open_probability(gate_probability, "gate_probability")
         # the likelihood-ratio test against a second compatible landmark (None or inf: off)
         self.ambiguity_ratio = _ratio(ambiguity_ratio, "ambiguity_ratio")

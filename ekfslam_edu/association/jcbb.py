@@ -17,6 +17,7 @@ import numpy as np
 
 from ekfslam_edu.association.compatibility import MapPrediction, chi2_threshold, observation_arrays
 from ekfslam_edu.association.interface import NEW, REJECT, Decision, GeometricAssociation
+from ekfslam_edu.association.landmark_quality import LandmarkQuality
 from ekfslam_edu.filter.slam import EKFSLAM
 from ekfslam_edu.util.validate import open_probability
 
@@ -120,8 +121,9 @@ class JCBB(GeometricAssociation):
 
     name = "jcbb"
 
-    def __init__(self, gate_probability=0.99, joint_probability=None, alpha=None, quality="default",
-                 first_new_id=0, ambiguity_ratio=DEFAULT_AMBIGUITY_RATIO, crowd_rule=False):
+    def __init__(self, gate_probability: float = 0.99, joint_probability: float | None = None,
+                 alpha: float | None = None, quality: LandmarkQuality | str | None = "default", first_new_id: int = 0,
+                 ambiguity_ratio: float | None = DEFAULT_AMBIGUITY_RATIO, crowd_rule: bool = False):
         super().__init__(gate_probability, alpha, quality, first_new_id, ambiguity_ratio)
         if not isinstance(crowd_rule, (bool, np.bool_)):
             raise TypeError(f"crowd_rule must be a bool, got {type(crowd_rule).__name__}")

@@ -49,7 +49,7 @@ class KnownAssociation(Association):
 
     name = "known"
 
-    def __init__(self, gate_probability=None, quality=None):
+    def __init__(self, gate_probability: float | None = None, quality: LandmarkQuality | None = None):
         self.gate = None if gate_probability is None else chi2_threshold(
             open_probability(gate_probability, "gate_probability"), 2)
         super().__init__(quality)

@@ -21,17 +21,25 @@ StateStore.error_index`, beside the landmarks' :meth:`~ekfslam_edu.filter.state.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.filter.slam import EKFSLAM
+from ekfslam_edu.filter.results import UpdateResult
 from ekfslam_edu.models import measurement
+from ekfslam_edu.models.coloured_noise import ColouredRangeBearing
+from ekfslam_edu.models.odometry_noise import GateRecovery
 
 
 class ColouredEKFSLAM(EKFSLAM):
     """:class:`EKFSLAM` with per-landmark coloured measurement errors and gate recovery (module docstring)."""
 
     @classmethod
-    def from_models(cls, pose, pose_cov=None, *, coloured=None, recovery=None, **kwargs) -> ColouredEKFSLAM:
+    def from_models(cls, pose: ArrayLike, pose_cov: ArrayLike | None = None, *,
+                    coloured: ColouredRangeBearing | None = None, recovery: GateRecovery | None = None,
+                    **kwargs: Any) -> ColouredEKFSLAM:
         """``EKFSLAM.from_models`` plus ``coloured`` (a ColouredRangeBearing or ``None``: white noise) and
         ``recovery`` (a GateRecovery or ``None``)."""
         self = super().from_models(pose, pose_cov, **kwargs)
@@ -88,7 +96,7 @@ class ColouredEKFSLAM(EKFSLAM):
         H2[0, -2] = H2[1, -1] = 1.0
         return z_hat + self._mu[j:j + 2], H2, list(cols) + [j, j + 1]
 
-    def observation_rows(self, marker_id: int):
+    def observation_rows(self, marker_id: int) -> tuple[np.ndarray, np.ndarray]:
         """``(ẑ, H)`` of ``marker_id`` with its error brought forward to now: ``H`` the full ``2 x n`` rows
         (what joint compatibility stacks, :class:`~ekfslam_edu.association.compatibility.MapPrediction`)."""
         i = self.index(marker_id)
@@ -100,7 +108,7 @@ class ColouredEKFSLAM(EKFSLAM):
         rows[:, cols] = H
         return z_hat, rows
 
-    def predicted_observation(self, marker_id: int, Q=None):
+    def predicted_observation(self, marker_id: int, Q: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         if self._has_error(int(marker_id)):
             self._bring_forward(int(marker_id))
         return super().predicted_observation(marker_id, self.noise(*self._predicted_z(marker_id)) if Q is None else Q)
@@ -112,7 +120,7 @@ class ColouredEKFSLAM(EKFSLAM):
             z_hat = z_hat + self._mu[self._error_index(int(marker_id)):][:2]
         return float(z_hat[0]), float(z_hat[1])
 
-    def update(self, marker_id: int, r: float, phi: float, Q=None):
+    def update(self, marker_id: int, r: float, phi: float, Q: ArrayLike | None = None) -> UpdateResult:
         """:meth:`EKFSLAM.update` with the landmark's error: a new landmark gets its error rows, a re-observation
         uses the error brought forward in time and the white part of ``Q``; then the recovery rule."""
         try:

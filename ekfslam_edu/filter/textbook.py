@@ -10,7 +10,10 @@ gating, no Joseph form.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.util import validate as _validate
 from ekfslam_edu.models import measurement, motion
@@ -41,8 +44,9 @@ class TextbookEKFSLAM:
     MIN_LANDMARK_RANGE = 0.05
     MAX_ABS_BEARING = 1e6
 
-    def __init__(self, pose=(0.0, 0.0, 0.0), pose_cov=None, *, wheelbase, k, k_r, k_phi,
-                 sigma_r_min=0.0, sigma_phi_min=0.0, min_landmark_range=MIN_LANDMARK_RANGE):
+    def __init__(self, pose: ArrayLike = (0.0, 0.0, 0.0), pose_cov: ArrayLike | None = None, *, wheelbase: float,
+                 k: float, k_r: float, k_phi: float, sigma_r_min: float = 0.0, sigma_phi_min: float = 0.0,
+                 min_landmark_range: float = MIN_LANDMARK_RANGE):
         self._mean = finite_array(pose, "pose", (3,))
         self._mean[2] = wrap_angle(float(self._mean[2]))
         self._cov = np.zeros((3, 3)) if pose_cov is None else covariance(pose_cov, "pose_cov", 3)
@@ -56,7 +60,8 @@ class TextbookEKFSLAM:
         self._ids: list[int] = []
 
     @classmethod
-    def from_state(cls, mean, cov, landmark_ids, **params) -> TextbookEKFSLAM:
+    def from_state(cls, mean: ArrayLike, cov: ArrayLike, landmark_ids: Iterable[int],
+                   **params: float) -> TextbookEKFSLAM:
         """A filter holding a given state ``(X, Σ)`` with ``landmark_ids`` in state order (for checks)."""
         mean = np.array(mean, dtype=float)
         ids = [_validate.marker_id(m) for m in landmark_ids]
@@ -101,19 +106,19 @@ class TextbookEKFSLAM:
     def landmarks(self) -> dict[int, np.ndarray]:
         return {mid: self._mean[3 + 2 * j: 5 + 2 * j].copy() for j, mid in enumerate(self._ids)}
 
-    def index(self, marker_id) -> int:
+    def index(self, marker_id: int) -> int:
         """Row of ``m_x`` of ``marker_id`` in the state vector (``m_y`` is the next row)."""
         marker_id = _validate.marker_id(marker_id)
         if marker_id not in self._ids:
             raise KeyError(f"marker {marker_id} is not in the map (known: {sorted(self._ids)})")
         return 3 + 2 * self._ids.index(marker_id)
 
-    def landmark_cov(self, marker_id) -> np.ndarray:
+    def landmark_cov(self, marker_id: int) -> np.ndarray:
         i = self.index(marker_id)
         return self._cov[i:i + 2, i:i + 2].copy()
 
     # ------------------------------------------------------------ Table 10.1
-    def predict(self, ds_l, ds_r) -> None:
+    def predict(self, ds_l: float, ds_r: float) -> None:
         """Table 10.1 lines 2-5 with the odometry model: ``μ = μ + F_xᵀ δ`` (eq. 5), ``Σ = G_t Σ G_tᵀ + F_xᵀ R F_x``
         (eq. 6, with ``G_t`` of eq. 7 and ``F_xᵀ R F_x = G_u Σ_u G_uᵀ``, ``G_u = F G_u′`` of eq. 8)."""
         n = self._mean.size
@@ -133,7 +138,7 @@ class TextbookEKFSLAM:
                              f"or the filter's wheelbase={self.wheelbase!r}, k={self.k!r} are too extreme")
         self._mean, self._cov = mean, cov
 
-    def update(self, marker_id, r, phi, Q=None) -> UpdateResult:
+    def update(self, marker_id: int, r: float, phi: float, Q: ArrayLike | None = None) -> UpdateResult:
         """Table 10.1 lines 6-17 for one observation; a new id is appended with eq. 17-20."""
         marker_id = _validate.marker_id(marker_id)
         r = finite_scalar(r, "r")

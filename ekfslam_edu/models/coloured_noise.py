@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 COLOURED_KEYS = ("coloured_range_share", "coloured_range_tau_s", "coloured_bearing_share", "coloured_bearing_tau_s")
 
@@ -51,7 +54,7 @@ class ColouredRangeBearing:
         object.__setattr__(self, "bearing_tau_s", _check(self.bearing_tau_s, "bearing_tau_s", where, 0.0, 1e6, True))
 
     @classmethod
-    def from_mapping(cls, d, where: str = "noise") -> ColouredRangeBearing:
+    def from_mapping(cls, d: Mapping[str, Any], where: str = "noise") -> ColouredRangeBearing:
         missing = [k for k in COLOURED_KEYS if k not in d]
         if missing:
             raise ValueError(f"{where}: missing key {missing[0]!r}")
@@ -79,14 +82,14 @@ class ColouredRangeBearing:
             raise ValueError(f"dt must be a finite number >= 0, got {dt!r}")
         return np.exp(-dt / np.array([self.range_tau_s, self.bearing_tau_s]))
 
-    def correlation(self, lag_s):
+    def correlation(self, lag_s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Correlation of one landmark's range and bearing errors ``lag_s`` seconds apart: ``(f_r e^{−lag/τ_r},
         f_φ e^{−lag/τ_φ})`` (arrays over ``lag_s``)."""
         lag = np.asarray(lag_s, dtype=float)
         return (self.range_share * np.exp(-lag / self.range_tau_s),
                 self.bearing_share * np.exp(-lag / self.bearing_tau_s))
 
-    def sample(self, rng: np.random.Generator, t, Q) -> np.ndarray:
+    def sample(self, rng: np.random.Generator, t: ArrayLike, Q: ArrayLike) -> np.ndarray:
         """Errors ``(len(t), 2)`` of one landmark sighted at increasing times ``t`` with eq. 10 covariance ``Q``
         (one 2 x 2, or one per sighting): the Gauss–Markov part (drawn first, two normals per sighting) plus
         white noise (two more)."""

@@ -19,8 +19,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.util.validate import finite_scalar
 
@@ -38,7 +41,7 @@ def _nonnegative(d, key: str, where: str) -> float:
     return float(v)
 
 
-def step_terms(ds_l, ds_r, wheelbase: float):
+def step_terms(ds_l: ArrayLike, ds_r: ArrayLike, wheelbase: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(|Δs|, |Δθ| driving, |Δθ| in place)`` of wheel steps (scalars or arrays): what the variances scale."""
     ds_l, ds_r = np.asarray(ds_l, dtype=float), np.asarray(ds_r, dtype=float)
     s, th = 0.5 * (ds_l + ds_r), (ds_r - ds_l) / wheelbase
@@ -70,7 +73,7 @@ class ForwardHeading:
             object.__setattr__(self, "wheelbase", float(b))
 
     @classmethod
-    def from_mapping(cls, d, wheelbase: float | None = None, where: str = "noise") -> ForwardHeading:
+    def from_mapping(cls, d: Mapping[str, Any], wheelbase: float | None = None, where: str = "noise") -> ForwardHeading:
         """The model of a configuration's :data:`FORWARD_HEADING_KEYS`; ``wheelbase`` may be bound later
         (:meth:`bound`: a spec read from a file knows the noise, the filter knows the robot)."""
         return cls(*(_nonnegative(d, key, where) for key in FORWARD_HEADING_KEYS), wheelbase=wheelbase)
@@ -87,7 +90,7 @@ class ForwardHeading:
     def to_mapping(self) -> dict:
         return {key: getattr(self, key) for key in FORWARD_HEADING_KEYS}
 
-    def variances(self, ds_l, ds_r):
+    def variances(self, ds_l: ArrayLike, ds_r: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(σ_s², σ_θ²)`` of wheel steps (scalars or arrays)."""
         s, th, th_in_place = step_terms(ds_l, ds_r, self._b())
         a, c, d, e = (getattr(self, key) for key in FORWARD_HEADING_KEYS)
@@ -109,7 +112,8 @@ class ForwardHeading:
         h = 0.25 * b * b * vt                                     # (b/2)² σ_θ²
         return np.array([[vs + h, vs - h], [vs - h, vs + h]])
 
-    def sample(self, rng: np.random.Generator, ds_l, ds_r, dt=None, size: tuple = ()) -> np.ndarray:
+    def sample(self, rng: np.random.Generator, ds_l: ArrayLike, ds_r: ArrayLike, dt: ArrayLike | None = None,
+               size: tuple = ()) -> np.ndarray:
         """Draws of the wheel errors ``[e_l, e_r] ~ N(0, Σ_u)``, shape ``size + broadcast(ds) + (2,)``:
         forward ``e_s`` then heading ``e_θ`` (one standard normal each, in that order), then
         ``e_l = e_s − (b/2) e_θ``, ``e_r = e_s + (b/2) e_θ``."""

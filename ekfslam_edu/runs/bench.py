@@ -14,6 +14,7 @@ machine (with its cache sizes). ``--downdate`` times the update's Σ pass alone 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.linalg import blas
@@ -39,7 +40,7 @@ FLOOR_TARGET_SIZES = (500, 1000)          # the step ≤ 3× one Σ copy holds a
 ROUNDS = 5
 
 
-def build_filters(n_landmarks: int, seed: int = 0):
+def build_filters(n_landmarks: int, seed: int = 0) -> tuple[EKFSLAM, TextbookEKFSLAM]:
     """Both filters with the same ``n_landmarks``-landmark map (seeded), ready for repeated steps."""
     rng = np.random.default_rng(seed)
     fast = EKFSLAM(pose_cov=np.diag([1e-4, 1e-4, 1e-5]), capacity=n_landmarks, **PARAMS)
@@ -63,7 +64,7 @@ def _median_time(step, min_repeats: int, min_seconds: float) -> float:
     return float(np.median(times))
 
 
-def timed_step(f, marker_id: int):
+def timed_step(f: EKFSLAM | TextbookEKFSLAM, marker_id: int) -> Callable[[], None]:
     """One predict + one update of a known landmark, measured at its predicted value (the map size stays)."""
     i = f.index(marker_id)                              # the landmark's rows, looked up once
 
@@ -75,7 +76,8 @@ def timed_step(f, marker_id: int):
     return run
 
 
-def benchmark(sizes=DEFAULT_SIZES, seed: int = 0, min_repeats: int = 3, min_seconds: float = 0.3):
+def benchmark(sizes: Sequence[int] = DEFAULT_SIZES, seed: int = 0, min_repeats: int = 3,
+              min_seconds: float = 0.3) -> list[dict]:
     """Rows of ``dict(N, n, textbook, ekfslam, copy, speedup, floor_multiple)``; times in seconds."""
     rows = []
     for N in sizes:
@@ -90,7 +92,8 @@ def benchmark(sizes=DEFAULT_SIZES, seed: int = 0, min_repeats: int = 3, min_seco
     return rows
 
 
-def alternating(reference, steps: dict, min_repeats: int, min_seconds: float, rounds: int = ROUNDS):
+def alternating(reference: Callable[[], object], steps: dict, min_repeats: int, min_seconds: float,
+                rounds: int = ROUNDS) -> tuple[float, dict, dict]:
     """Median times of ``reference`` and of each of ``steps``, timed in ``rounds`` alternating rounds, and
     each step's multiple of the reference: the median over the rounds of their ratio within a round."""
     budget = min_seconds / rounds
@@ -103,7 +106,7 @@ def alternating(reference, steps: dict, min_repeats: int, min_seconds: float, ro
     return float(np.median(ref)), {k: float(np.median(t)) for k, t in times.items()}, multiple
 
 
-def downdate_cost(sizes=DEFAULT_SIZES, seed: int = 0, min_seconds: float = 0.3):
+def downdate_cost(sizes: Sequence[int] = DEFAULT_SIZES, seed: int = 0, min_seconds: float = 0.3) -> list[dict]:
     """The update's Σ pass ``Σ ← Σ − W Wᵀ`` alone, as multiples of one Σ copy (state size ``3 + 2N``):
     :func:`~ekfslam_edu.filter.numerics.symmetric_downdate` (the filter's), ``P -= W @ W.T`` and two
     in-place ``dger``. Rows of ``dict(N, n, copy, <kernel>: multiple)``."""
@@ -127,7 +130,7 @@ def downdate_cost(sizes=DEFAULT_SIZES, seed: int = 0, min_seconds: float = 0.3):
     return rows
 
 
-def format_downdate_table(rows) -> str:
+def format_downdate_table(rows: Sequence[dict]) -> str:
     names = [k for k in rows[0] if k not in ("N", "n", "copy")]
     head = f"{'N':>6} {'state':>6} {'Σ copy ms':>10} " + " ".join(f"{k:>19}" for k in names)
     lines = ["the Σ pass alone, × one Σ copy (median of alternating rounds)", head, "-" * len(head)]
@@ -136,7 +139,7 @@ def format_downdate_table(rows) -> str:
     return "\n".join(lines)
 
 
-def format_table(rows) -> str:
+def format_table(rows: Sequence[dict]) -> str:
     head = f"{'N':>6} {'state':>6} {'textbook ms':>12} {'EKFSLAM ms':>11} {'Σ copy ms':>10} {'speedup':>8} {'× copy':>7}"
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -205,7 +208,7 @@ def format_jcbb_cost(out: dict) -> str:
     return "\n".join(lines)
 
 
-def cli(argv=None) -> int:
+def cli(argv: Sequence[str] | None = None) -> int:
     parser = Parser(prog="python -m ekfslam_edu bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=positive_int, nargs="+", default=list(DEFAULT_SIZES), help="landmark counts N")
     parser.add_argument("--seed", type=int, default=0)

@@ -18,6 +18,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from collections.abc import Sequence
 
 from ekfslam_edu.datasets import mrclam, mrclam_files
 from ekfslam_edu.models.motion import dead_reckoning
@@ -36,7 +37,7 @@ def _child_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def timed_subprocess(argv, repeats: int = 1) -> tuple[float, float]:
+def timed_subprocess(argv: Sequence[str], repeats: int = 1) -> tuple[float, float]:
     """Best wall and CPU seconds of ``python ARGV`` over ``repeats`` runs (fails loudly if it fails)."""
     best_wall = best_cpu = float("inf")
     for _ in range(repeats):
@@ -53,7 +54,7 @@ def _seconds(f):
     return time.process_time() - t0, out
 
 
-def parse_ratio(folder, robot: int) -> tuple[float, float]:
+def parse_ratio(folder: str | Path, robot: int) -> tuple[float, float]:
     """Seconds to read the robot's five files column by column (:func:`mrclam_files.read_dat`) and cell by
     cell (:func:`mrclam_files.read_cells`, the reference), from text already in memory; asserts they agree."""
     fast = slow = 0.0
@@ -70,7 +71,7 @@ def parse_ratio(folder, robot: int) -> tuple[float, float]:
     return fast, slow
 
 
-def run_phases(folder=None, robot: int = 1, repeats: int = 1) -> dict:
+def run_phases(folder: str | Path | None = None, robot: int = 1, repeats: int = 1) -> dict:
     """Seconds of ``run FOLDER --robot N`` as a whole (fresh interpreters) and per phase (see the module)."""
     folder = Path(mrclam.DEFAULT_DATASET if folder is None else folder)
     out = {}

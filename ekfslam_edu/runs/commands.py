@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from collections.abc import Sequence
 
 from ekfslam_edu.association import rules as assoc
 from ekfslam_edu.datasets import mrclam
@@ -31,7 +32,7 @@ from ekfslam_edu.util import atomic
 from ekfslam_edu.util.cli import Parser, open_probability, positive_float, positive_int, run_command
 
 
-def ratio_or_off(text: str):
+def ratio_or_off(text: str) -> float | str:
     """argparse type: ``off`` (the ambiguity test off) or a likelihood ratio ≥ 1."""
     if text.strip().lower() == "off":
         return "off"
@@ -87,12 +88,12 @@ def parser() -> Parser:
     return p
 
 
-def cli(argv=None) -> int:
+def cli(argv: Sequence[str] | None = None) -> int:
     """``python -m ekfslam_edu run``: every failure is one ``error: ...`` line and exit status 2."""
     return run_command(main, argv)
 
 
-def main(argv) -> int:
+def main(argv: Sequence[str] | None) -> int:
     a = parser().parse_args(argv)
     # the associator first: thresholds out of range fail before anything runs
     if a.association == "known":

@@ -15,13 +15,19 @@ Synchronisation: a frame taken at ``t_f`` is used right after the last odometry 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 import numpy as np
+
+from ekfslam_edu.datasets.mrclam import EventStream
 
 PREDICT, FRAME, POSE = "predict", "frame", "pose"
 
 
-def room_events(run, observations_for_frame=None, true_ids_for_frame=None):
+# ``run`` is a datasets.room.Run, typed Any: importing it would bring OpenCV into every run's loop
+def room_events(run: Any, observations_for_frame: Callable[[int], list] | None = None,
+                true_ids_for_frame: Callable[[int], list] | None = None) -> Iterator[tuple]:
     """The events of a recorded room run (:class:`ekfslam_edu.datasets.room.Run`).
 
     ``observations_for_frame(k)`` gives frame ``k``'s observations (default ``run.observations.for_frame``;
@@ -45,7 +51,7 @@ def room_events(run, observations_for_frame=None, true_ids_for_frame=None):
         yield POSE, float(enc_t[i])
 
 
-def mrclam_events(stream, subjects=None):
+def mrclam_events(stream: EventStream, subjects: Iterable[int] | None = None) -> Iterator[tuple]:
     """The events of an MR.CLAM robot's :class:`ekfslam_edu.datasets.mrclam.EventStream`.
 
     Grid step ``i`` predicts, the measurements at one grid time form one frame, and the pose is recorded

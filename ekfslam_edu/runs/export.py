@@ -17,10 +17,14 @@ refused, and ``--force`` replaces only a folder that ``run --export`` wrote.
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ekfslam_edu.util import atomic
+from ekfslam_edu.runs.result import RunResult
 
 COMMAND = "run --export"
 FILES = ("trajectory.tum", "trajectory_cov.csv", "map.csv", "map_cov.npy")
@@ -30,7 +34,8 @@ def _lines(rows, fmt: str) -> str:
     return "".join(fmt % tuple(r) + "\n" for r in rows)
 
 
-def export_files(t, poses, pose_covs, ids, landmarks, landmark_cov) -> dict:
+def export_files(t: ArrayLike, poses: ArrayLike, pose_covs: ArrayLike, ids: Sequence[int], landmarks: ArrayLike,
+                 landmark_cov: ArrayLike) -> dict:
     """``{file name: bytes}`` of the four files, from plain arrays.
 
     ``t`` (K,) time stamps, ``poses`` (K, 3), ``pose_covs`` (K, 3, 3); ``ids`` (N,) landmark ids,
@@ -67,7 +72,7 @@ def export_files(t, poses, pose_covs, ids, landmarks, landmark_cov) -> dict:
     }
 
 
-def result_files(result) -> dict:
+def result_files(result: RunResult) -> dict:
     """:func:`export_files` of a :class:`~ekfslam_edu.runs.result.RunResult`: every recorded pose at the
     dataset's own time (``result.robot.t0`` added back for MR.CLAM), the final map in the state's order."""
     slam = result.slam
@@ -78,13 +83,13 @@ def result_files(result) -> dict:
                         slam.mean[rows].reshape(-1, 2), slam.cov[np.ix_(rows, rows)])
 
 
-def check_export_dir(path, force: bool):
+def check_export_dir(path: str | Path, force: bool) -> Path:
     """Before any work: ``path`` can be written and replaced (``ValueError("--export: …")`` otherwise)."""
     atomic.writable_dir(path, "--export")
     return atomic.check_replaceable(path, force, "--export", COMMAND)
 
 
-def write_export(path, files: dict, force: bool = False):
+def write_export(path: str | Path, files: dict, force: bool = False) -> Path:
     """Write ``files`` as the folder ``path``, whole and atomically (see the module's docstring)."""
     with atomic.replace_directory(path, force=force, name="--export", command=COMMAND) as tmp:
         for name, data in files.items():

@@ -12,6 +12,8 @@ alone); ``--leave-one-out`` (:func:`cross_robot`) fits on each robot in turn and
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -28,7 +30,7 @@ CROSS_KEYS = ("markers_mapped", "landmark_rmse_aligned_m", "pose_rmse_aligned_m"
               "rejected", "nis_mean", "pose_nees_mean")
 
 
-def fit_robot(robot, window=None, consistency: bool = True) -> dict:
+def fit_robot(robot: mrclam.MrclamRobot, window: float | None = None, consistency: bool = True) -> dict:
     """``fit_noise`` on ``robot`` and, with ``consistency``, ``k`` refitted so its filter's pose NEES mean is 3."""
     fit = fit_noise(robot, window=window)
     if not consistency:
@@ -37,7 +39,8 @@ def fit_robot(robot, window=None, consistency: bool = True) -> dict:
     return consistency_fit.with_consistency(fit, consistency_fit.fit_odometry_k(run, fit["recommended"]))
 
 
-def cross_robot(folder, robots=None, window=None, consistency: bool = True) -> dict:
+def cross_robot(folder: str | Path, robots: Iterable[int] | None = None, window: float | None = None,
+                consistency: bool = True) -> dict:
     """Fit on each robot in turn, run EKF-SLAM with that fit on every robot: ``{fit: {run: summary keys}}``.
 
     Shows whether the choice of the fitting robot matters (the diagonal is fitted on itself).
@@ -70,7 +73,7 @@ def format_cross_robot(table: dict) -> str:
     return "\n".join(lines)
 
 
-def structured(folder) -> dict:
+def structured(folder: str | Path) -> dict:
     """:func:`fit_structured` on every robot of ``folder``, with what made it (JSON-ready)."""
     robots = {n: mrclam.load_robot(folder, n) for n in mrclam.robots_in(folder)}
     fit = fit_structured(robots)
@@ -168,6 +171,6 @@ def _main(argv) -> int:
     return 0
 
 
-def cli(argv=None) -> int:
+def cli(argv: Sequence[str] | None = None) -> int:
     """``fit-noise``: every failure is one ``error: ...`` line and exit status 2."""
     return run_command(_main, argv)

@@ -11,14 +11,16 @@ from __future__ import annotations
 import dataclasses
 import threading
 from collections import deque
+from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 
 from ekfslam_edu.vision.aruco import MarkerFrontEnd
+from ekfslam_edu.datasets.room import Run
 
 
-def found_ahead(run, fe, ahead: int = 3, workers: int = 2):
+def found_ahead(run: Run, fe: MarkerFrontEnd, ahead: int = 3, workers: int = 2) -> Iterator:
     """Frames ``0, 1, …`` decoded and run through ``fe.find`` (OpenCV only) on ``workers`` other threads,
     ``ahead`` frames in advance, while the caller refines corners and runs the filter: image decoding and
     ArUco detection release the GIL, so they run beside it. Yields in frame order; a frame that cannot be
@@ -60,7 +62,7 @@ def found_ahead(run, fe, ahead: int = 3, workers: int = 2):
 REFINE_BATCH = 8
 
 
-def observed_in_batches(fe, found, batch: int = REFINE_BATCH):
+def observed_in_batches(fe: MarkerFrontEnd, found: Iterable, batch: int = REFINE_BATCH) -> Iterator[list]:
     """The observations of each frame that ``found`` yields, in order, ``batch`` frames refined at a time.
 
     A frame that cannot be read raises its ``ValueError`` after the frames before it were yielded, as
@@ -82,7 +84,7 @@ def observed_in_batches(fe, found, batch: int = REFINE_BATCH):
             return
 
 
-def frame_observations(run, front_end=None):
+def frame_observations(run: Run, front_end: MarkerFrontEnd | None = None) -> Iterator[list]:
     """The observations of frames ``0, 1, …`` of ``run`` in order (default front end
     ``MarkerFrontEnd.from_run(run)``); close the generator to stop the reading threads at once."""
     fe = front_end or MarkerFrontEnd.from_run(run)

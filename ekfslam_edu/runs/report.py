@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ekfslam_edu.datasets.mrclam import ODOMETRY_GAP
@@ -28,6 +29,7 @@ from ekfslam_edu.evaluation import association_eval, plotting
 from ekfslam_edu.evaluation.component_consistency import summarize_components
 from ekfslam_edu.evaluation.summary import summarize_estimate
 from ekfslam_edu.runs import export
+from ekfslam_edu.runs.result import RunResult
 from ekfslam_edu.util import atomic
 
 
@@ -40,7 +42,7 @@ def _state_ids(result) -> dict:
     return {i: i for i in slam.landmark_ids if i in truth}
 
 
-def components(result) -> dict:
+def components(result: RunResult) -> dict:
     """The honesty-by-component keys (:func:`~ekfslam_edu.evaluation.component_consistency.summarize_components`)
     of a run: its trusted pose samples, and the mapped landmarks with truth with their joint covariance."""
     slam, ok = result.slam, result.truth_ok
@@ -55,7 +57,7 @@ def components(result) -> dict:
         landmark_cov=slam.cov[np.ix_(rows, rows)])
 
 
-def summarize(result) -> dict:
+def summarize(result: RunResult) -> dict:
     """Accuracy and consistency of a :class:`~ekfslam_edu.runs.result.RunResult` against its truth."""
     slam, log, truth = result.slam, result.association_log, result.true_landmarks
     lms = slam.landmarks
@@ -164,7 +166,7 @@ def _mrclam_lines(s: dict) -> list[str]:
     ]
 
 
-def plot_result(result, ax=None):
+def plot_result(result: RunResult, ax: Axes | None = None) -> Axes:
     """Truth, dead reckoning, SLAM trajectory, the mapped markers with 3σ ellipses and the true markers,
     all as estimated (not aligned)."""
     if ax is None:
@@ -182,7 +184,7 @@ def plot_result(result, ax=None):
     return plotting.map_axes(ax, f"{result.name}: EKF-SLAM from {result.source}", legend="outside")
 
 
-def figure_png(result) -> io.BytesIO:
+def figure_png(result: RunResult) -> io.BytesIO:
     """:func:`plot_result`'s figure as PNG bytes in memory (8 × 7 in at 120 dpi): what ``run`` saves.
 
     A bare :class:`~matplotlib.figure.Figure` on the Agg canvas (no pyplot, no backend to pick), its layout
@@ -197,7 +199,8 @@ def figure_png(result) -> io.BytesIO:
     return png
 
 
-def write_outputs(result, summary: dict, figure_path, json_path, export_dir=None, force: bool = False) -> int:
+def write_outputs(result: RunResult, summary: dict, figure_path: str | Path, json_path: str | Path | None,
+                  export_dir: str | Path | None = None, force: bool = False) -> int:
     """What every ``run`` ends with: the figure, the ``--json`` summary (strict JSON), the ``--export`` folder
     (:mod:`ekfslam_edu.runs.export`; ``force`` replaces one it wrote) and the printed lines.
 

@@ -21,10 +21,12 @@ import json
 import math
 import time
 from dataclasses import asdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 from tqdm.auto import tqdm
 
 from ekfslam_edu.datasets.simulate import (SimConfig, encoder_ticks, fit_odometry_k, make_camera, nominal_mount,
@@ -39,7 +41,8 @@ from ekfslam_edu.vision.camera import Camera, markers_in_view
 NOISE_FIT_BINS = (np.arange(0.0, 3.01, 0.25), np.arange(0.0, 1.01, 0.1))
 
 
-def calibrate_camera(cfg: SimConfig, camera: Camera, rng):
+def calibrate_camera(cfg: SimConfig, camera: Camera,
+                     rng: np.random.Generator) -> tuple[calibration.CalibrationResult, float]:
     """What a user does before the run: print a ChArUco board (``calibration_board``), take
     ``calibration_views`` photos of it with the (true) camera at random poses 0.3-0.6 m away, and calibrate.
 
@@ -80,7 +83,8 @@ def check_config(cfg: SimConfig) -> None:
         raise ValueError(f"--jpeg-quality: must be an integer in 1..100, got {cfg.jpeg_quality}")
 
 
-def measurement_noise_fit(frame_poses, markers, obs_by_frame, camera: Camera, marker_length: float) -> dict:
+def measurement_noise_fit(frame_poses: ArrayLike, markers: dict, obs_by_frame: Sequence, camera: Camera,
+                          marker_length: float) -> dict:
     """robot.json's measurement noise: eq. 10 with floors fitted to the front end's errors against truth."""
     err = noise_fit.errors_against_truth(frame_poses, markers, obs_by_frame)
     if len(err) < 10:
@@ -93,7 +97,7 @@ def measurement_noise_fit(frame_poses, markers, obs_by_frame, camera: Camera, ma
     return {key: float(f"{val:.4g}") for key, val in fit.items()}
 
 
-def simulate_run(out, seed: int = 0, cfg: SimConfig | None = None, observations: bool = True,
+def simulate_run(out: str | Path, seed: int = 0, cfg: SimConfig | None = None, observations: bool = True,
                  progress: bool = False, force: bool = False) -> Path:
     """Simulate a run and write it into directory ``out``; returns its path.
 
@@ -207,7 +211,7 @@ def write_run(out: Path, seed: int, cfg: SimConfig, observations: bool, progress
     (out / "sim.json").write_text(json.dumps(sim, indent=2) + "\n")
 
 
-def cli(argv=None) -> int:
+def cli(argv: Sequence[str] | None = None) -> int:
     """``python -m ekfslam_edu simulate``: every failure is one ``error: ...`` line and exit status 2."""
     return run_command(_main, argv)
 
