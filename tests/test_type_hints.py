@@ -47,12 +47,17 @@ def test_the_core_has_public_functions_to_check():
     assert len(FUNCTIONS) > 200
 
 
-@pytest.mark.parametrize("module, name, node", FUNCTIONS, ids=[f"{m}.{n}" for m, n, _ in FUNCTIONS])
-def test_every_public_function_of_the_core_is_annotated(module, name, node):
-    assert not _unannotated(node), f"{module}.{name} (line {node.lineno}) lacks annotations: {_unannotated(node)}"
+MODULES = sorted({m for m, _, _ in FUNCTIONS})
 
 
-@pytest.mark.parametrize("module", sorted({m for m, _, _ in FUNCTIONS}))
+@pytest.mark.parametrize("module", MODULES)
+def test_every_public_function_of_the_core_is_annotated(module):
+    missing = [f"{name} (line {node.lineno}): {_unannotated(node)}" for m, name, node in FUNCTIONS
+               if m == module and _unannotated(node)]
+    assert not missing, f"{module}: public functions without annotations: {missing}"
+
+
+@pytest.mark.parametrize("module", MODULES)
 def test_the_annotations_resolve(module):
     mod = importlib.import_module(module)
     for m, name, _ in FUNCTIONS:
