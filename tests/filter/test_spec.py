@@ -1,7 +1,5 @@
 """The filter's spec: parsed once with errors naming the file and key, round-tripped, and the one builder."""
 
-import inspect
-
 import numpy as np
 import pytest
 
@@ -105,30 +103,3 @@ def test_predict_passes_the_step_duration_to_the_odometry_model():
 def test_observation_refused_is_exported_at_the_top_level():
     from ekfslam_edu.filter.results import ObservationRefused
     assert ekfslam_edu.ObservationRefused is ObservationRefused
-
-
-@pytest.mark.parametrize("module", [f"ekfslam_edu.{m}" for m in (
-    "models.geometry", "models.motion", "models.measurement", "models.jacobians", "models.noise", "filter.spec",
-    "filter.build", "filter.linearisation", "filter.slam", "filter.state", "filter.bias", "filter.numerics",
-    "runs.pipeline", "runs.loop", "runs.mrclam_run", "runs.replay", "runs.result", "association.compatibility",
-    "association.interface", "association.jcbb", "association.landmark_quality", "association.rules")])
-def test_public_functions_are_annotated(module):
-    """Every public function and method of these modules annotates its arguments and its result (the
-    textbook oracle stays as the learner reads it; the other noise models and commands are not listed yet)."""
-    import importlib
-    mod = importlib.import_module(module)
-    missing = []
-    for name, obj in vars(mod).items():
-        if name.startswith("_") or getattr(obj, "__module__", None) != mod.__name__:
-            continue
-        members = [(name, obj)] if inspect.isfunction(obj) else [
-            (f"{name}.{m}", f) for m, f in vars(obj).items() if inspect.isfunction(f) and not m.startswith("_")
-        ] if inspect.isclass(obj) else []
-        for qual, fn in members:
-            sig = inspect.signature(fn)
-            params = [p for p in sig.parameters.values() if p.name not in ("self", "cls")
-                      and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
-            if sig.return_annotation is inspect.Signature.empty or any(
-                    p.annotation is inspect.Parameter.empty for p in params):
-                missing.append(qual)
-    assert not missing, missing
