@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from ekfslam_edu.vision.aruco import MarkerFrontEnd
+from ekfslam_edu.vision.camera import markers_in_view_batch
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.evaluation.noise_fit import ObservationErrors, errors_against_truth, true_observation
 
@@ -29,38 +30,6 @@ def _frame_poses(run) -> np.ndarray:
 
 def _frame_list(run, frames):
     return list(range(run.n_frames)) if frames is None else [int(i) for i in frames]
-
-
-def _markers_in_view_frames(camera, poses: np.ndarray, markers: dict, half_extent: float,
-                            margin_px: float = 2.0) -> list[list[tuple[int, float]]]:
-    """:func:`ekfslam_edu.vision.camera.markers_in_view` for every pose of ``poses (F, 3)`` at once.
-
-    The same test and the same arithmetic, element by element (the robot-frame offsets and the ranges on
-    floats as there), but one ``camera.project`` call for the 8 circle points of every marker in every
-    frame instead of one per marker and frame. Returns one ``[(marker_id, range_m), ...]`` per pose.
-    """
-    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
-    if not markers or not len(poses):
-        return [[] for _ in poses]
-    ids = list(markers)
-    m = np.array([markers[k] for k in ids], dtype=float).reshape(-1, 2)
-    cs = np.array([(math.cos(th), math.sin(th)) for th in poses[:, 2].tolist()])
-    c, s = cs[:, :1], cs[:, 1:]
-    dx, dy = m[:, 0] - poses[:, :1], m[:, 1] - poses[:, 1:2]                       # (F, K)
-    xr, yr = c * dx + s * dy, -s * dx + c * dy
-    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
-    rad = half_extent * math.sqrt(2.0)
-    pts = np.zeros(xr.shape + (8, 3))
-    pts[..., 0] = xr[..., None] + rad * np.cos(ang)
-    pts[..., 1] = yr[..., None] + rad * np.sin(ang)
-    uv = camera.project(pts.reshape(-1, 3)).reshape(xr.shape + (8, 2))
-    with np.errstate(invalid="ignore"):                                          # NaN rows: behind the camera
-        inside = (np.isfinite(uv).all(axis=(-1, -2)) & (uv[..., 0] >= margin_px).all(axis=-1)
-                  & (uv[..., 1] >= margin_px).all(axis=-1) & (uv[..., 0] <= camera.width - 1 - margin_px).all(axis=-1)
-                  & (uv[..., 1] <= camera.height - 1 - margin_px).all(axis=-1))
-    xr_l, yr_l = xr.tolist(), yr.tolist()
-    return [[(ids[k], math.hypot(xr_l[f][k], yr_l[f][k])) for k in np.flatnonzero(row)]
-            for f, row in enumerate(inside)]
 
 
 def observation_errors(run, front_end=None, frames=None, observations=None) -> ObservationErrors:
@@ -98,7 +67,7 @@ def detection_report(run, front_end=None, frames=None, bins=(0.0, 0.5, 1.0, 1.5,
     obs_by_frame = {}
     false_pos = 0
     frame_list = _frame_list(run, frames)
-    views = _markers_in_view_frames(fe.camera, poses[frame_list], run.markers, 0.5 * fe.marker_length)
+    views = markers_in_view_batch(fe.camera, poses[frame_list], run.markers, 0.5 * fe.marker_length)
     for i, view in zip(frame_list, views, strict=True):
         obs = fe.process(run.frame(i))
         obs_by_frame[i] = obs

@@ -196,3 +196,35 @@ def markers_in_view(camera: Camera, pose, markers: dict, half_extent: float, mar
                 and np.all(uv[:, 0] <= camera.width - 1 - margin_px) and np.all(uv[:, 1] <= camera.height - 1 - margin_px):
             out.append((mid, math.hypot(xr, yr)))
     return out
+
+
+def markers_in_view_batch(camera: Camera, poses: np.ndarray, markers: dict, half_extent: float,
+                          margin_px: float = 2.0) -> list[list[tuple[int, float]]]:
+    """:func:`markers_in_view` for every pose of ``poses (F, 3)`` at once.
+
+    The same test and the same arithmetic, element by element (the robot-frame offsets and the ranges on
+    floats as there), but one ``camera.project`` call for the 8 circle points of every marker in every
+    frame instead of one per marker and frame. Returns one ``[(marker_id, range_m), ...]`` per pose.
+    """
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    if not markers or not len(poses):
+        return [[] for _ in poses]
+    ids = list(markers)
+    m = np.array([markers[k] for k in ids], dtype=float).reshape(-1, 2)
+    cs = np.array([(math.cos(th), math.sin(th)) for th in poses[:, 2].tolist()])
+    c, s = cs[:, :1], cs[:, 1:]
+    dx, dy = m[:, 0] - poses[:, :1], m[:, 1] - poses[:, 1:2]                       # (F, K)
+    xr, yr = c * dx + s * dy, -s * dx + c * dy
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    rad = half_extent * math.sqrt(2.0)
+    pts = np.zeros(xr.shape + (8, 3))
+    pts[..., 0] = xr[..., None] + rad * np.cos(ang)
+    pts[..., 1] = yr[..., None] + rad * np.sin(ang)
+    uv = camera.project(pts.reshape(-1, 3)).reshape(xr.shape + (8, 2))
+    with np.errstate(invalid="ignore"):                                          # NaN rows: behind the camera
+        inside = (np.isfinite(uv).all(axis=(-1, -2)) & (uv[..., 0] >= margin_px).all(axis=-1)
+                  & (uv[..., 1] >= margin_px).all(axis=-1) & (uv[..., 0] <= camera.width - 1 - margin_px).all(axis=-1)
+                  & (uv[..., 1] <= camera.height - 1 - margin_px).all(axis=-1))
+    xr_l, yr_l = xr.tolist(), yr.tolist()
+    return [[(ids[k], math.hypot(xr_l[f][k], yr_l[f][k])) for k in np.flatnonzero(row)]
+            for f, row in enumerate(inside)]
