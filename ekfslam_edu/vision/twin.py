@@ -136,17 +136,21 @@ def measure_front_end(image, K, dist, spec: BoardSpec = PHOTO_BOARD, edge_offset
 
 
 # ------------------------------------------------------------------ rendering the twin
+def _sheet_grid(spec: BoardSpec, res: float, margin: tuple):
+    """The texel centres of the sheet: ``(xs, ys, (x0, y0), (width, height))`` in board coordinates [m]."""
+    ml, mt, mr, mb = margin
+    W = spec.squares_x * spec.square_length + ml + mr
+    H = spec.squares_y * spec.square_length + mt + mb
+    x0, y0 = -ml, -mt
+    w, h = int(round(W / res)), int(round(H / res))
+    return x0 + (np.arange(w) + 0.5) * res, y0 + (np.arange(h) + 0.5) * res, (x0, y0), (W, H)
+
+
 @lru_cache(maxsize=4)
 def _chessboard_mask(spec: BoardSpec, res: float, margin: tuple) -> np.ndarray:
     """The black chessboard squares of :func:`board_ink_mask` (no markers yet), read-only: the same for every
     render of a board at one texel size, so computed once."""
-    ml, mt, mr, mb = margin
-    W = spec.squares_x * spec.square_length
-    H = spec.squares_y * spec.square_length
-    x0, y0 = -ml, -mt
-    w, h = int(round((W + ml + mr) / res)), int(round((H + mt + mb) / res))
-    ys = y0 + (np.arange(h) + 0.5) * res
-    xs = x0 + (np.arange(w) + 0.5) * res
+    xs, ys, _, _ = _sheet_grid(spec, res, margin)
     col = np.floor(xs / spec.square_length).astype(int)
     row = np.floor(ys / spec.square_length).astype(int)
     inside = (col[None, :] >= 0) & (col[None, :] < spec.squares_x) & (row[:, None] >= 0) & (row[:, None] < spec.squares_y)
@@ -167,13 +171,7 @@ def board_ink_mask(spec: BoardSpec, res: float, margin=(0.02, 0.02, 0.02, 0.06),
     chessboard); ``margin`` = paper beyond the board (left, top, right, bottom) [m]; texel ``res`` [m].
     ``marker_offsets``: ``{id: (dx, dy)}`` metres each marker is printed off its nominal place.
     """
-    ml, mt, mr, mb = margin
-    W = spec.squares_x * spec.square_length
-    H = spec.squares_y * spec.square_length
-    x0, y0 = -ml, -mt
-    w, h = int(round((W + ml + mr) / res)), int(round((H + mt + mb) / res))
-    ys = y0 + (np.arange(h) + 0.5) * res
-    xs = x0 + (np.arange(w) + 0.5) * res
+    xs, ys, (x0, y0), sheet = _sheet_grid(spec, res, margin)
     board = spec.board()
     objp = [np.asarray(p, float).reshape(4, 3) for p in board.getObjPoints()]
     mask = _chessboard_mask(spec, float(res), tuple(float(m) for m in margin)).copy()
@@ -190,7 +188,7 @@ def board_ink_mask(spec: BoardSpec, res: float, margin=(0.02, 0.02, 0.02, 0.06),
         ok = ((rr >= 0) & (rr < cells))[:, None] & ((cc >= 0) & (cc < cells))[None, :]
         patch = bits[np.clip(rr, 0, cells - 1)[:, None], np.clip(cc, 0, cells - 1)[None, :]]
         mask[i0:i1, j0:j1] = np.where(ok, patch, mask[i0:i1, j0:j1])
-    return mask, (x0, y0), (W + ml + mr, H + mt + mb)
+    return mask, (x0, y0), sheet
 
 
 @lru_cache(maxsize=4)
