@@ -82,8 +82,8 @@ def test_dead_reckoning_ignores_the_camera(run, result):
     assert np.allclose(result.dead_reckoning[:501], dr)
 
 
-def test_gate_and_filter_kwargs_are_passed(run):
-    res = pipeline.run_slam(run, use_frames=False, filter_kwargs={"gate_probability": 0.5})
+def test_gate_and_filter_kwargs_are_passed(short_room):
+    res = pipeline.run_slam(load_run(short_room), use_frames=False, filter_kwargs={"gate_probability": 0.5})
     s = report.summarize(res)
     assert s["rejected"] > 0                       # a 50 % gate rejects many correct updates
 
@@ -122,12 +122,19 @@ def test_pose_nees_exposes_an_overconfident_odometry_model(run, result):
                                                        filter_kwargs={"k": run.noise["k"] / 10}))
     assert overconfident["pose_nees_mean"] > 3 * honest["pose_nees_mean"]
     assert overconfident["pose_nees_fraction_in_95"] < honest["pose_nees_fraction_in_95"]
-    assert result.frame_covs == []                                  # not recorded unless asked
-    replay = pipeline.run_slam(run, use_frames=False, record_covariances=True)
-    assert len(replay.frame_covs) == run.n_frames
-    k = run.n_frames // 2
-    assert replay.frame_covs[k].shape[0] == replay.frame_means[k].size
-    np.testing.assert_array_equal(replay.frame_means[k], result.frame_means[k])
+
+
+def test_frame_covariances_are_recorded_only_when_asked_and_change_nothing(short_room):
+    """On the room run's first 30 s: each frame's covariance is kept only with ``record_covariances``, and
+    keeping it leaves the estimate the same bits."""
+    short = load_run(short_room)
+    plain = pipeline.run_slam(short, use_frames=False)
+    assert plain.frame_covs == []                                   # not recorded unless asked
+    replay = pipeline.run_slam(short, use_frames=False, record_covariances=True)
+    assert len(replay.frame_covs) == short.n_frames
+    for k in (short.n_frames // 2, short.n_frames - 1):
+        assert replay.frame_covs[k].shape == (replay.frame_means[k].size,) * 2
+        np.testing.assert_array_equal(replay.frame_means[k], plain.frame_means[k])
 
 
 def test_frames_path_detects_what_was_recorded_on_any_opencv(run):
