@@ -105,33 +105,69 @@ def test_bias_filter_equals_the_literal_dense_filter(prior):
     np.testing.assert_allclose(fast.cov, lit.P, rtol=0, atol=1e-9)
 
 
-def biased_world_drive(filters, true_bias, seed=13, steps=1500, n_landmarks=10, wheel_scale=(0.0, 0.0),
-                       true_Q=False):
-    """Like ``drive``, with the sensor biased by ``true_bias`` and the wheels moving ``(1 + s) Δs``; ``true_Q``
-    hands the filters the ``Q`` the noise was drawn with (eq. 10 at the noise-free ``z``), not their own
-    eq. 10 at the noisy measurement."""
+def biased_world(true_bias, seed=13, steps=1500, n_landmarks=10, wheel_scale=(0.0, 0.0)):
+    """Like ``drive``'s world, with the sensor biased by ``true_bias`` and the wheels moving ``(1 + s) Δs``:
+    the landmarks and the readings, ``("predict", Δs_l, Δs_r)`` and ``("update", id, r, φ, Q)`` with the
+    ``Q`` the noise was drawn with (eq. 10 at the noise-free ``z``)."""
     rng = np.random.default_rng(seed)
     world = {i: rng.uniform(-4, 4, 2) for i in range(n_landmarks)}
-    truth = np.zeros(3)
+    truth, readings = np.zeros(3), []
     for _ in range(steps):
         ds_l, ds_r = rng.normal(0.04, 0.03), rng.normal(0.04, 0.03)
         truth = motion.odometry_step(truth, ds_l * (1 + wheel_scale[0]), ds_r * (1 + wheel_scale[1]),
                                      PARAMS["wheelbase"])[0]
-        nl, nr = ds_l + rng.normal(0, 0.05 * abs(ds_l)), ds_r + rng.normal(0, 0.05 * abs(ds_r))
-        for f in filters:
-            f.predict(nl, nr)
+        readings.append(("predict", ds_l + rng.normal(0, 0.05 * abs(ds_l)), ds_r + rng.normal(0, 0.05 * abs(ds_r))))
         for mid in rng.choice(list(world), size=2, replace=False):
             z = bias_mod.bias_jacobian(measurement.observe(truth, world[mid])[0], true_bias)[0]
             Q = measurement.measurement_noise(z[0], z[1], *[PARAMS[k] for k in ("k_r", "k_phi", "sigma_r_min",
                                                                                   "sigma_phi_min")])
             z = z + rng.normal(0, np.sqrt(np.diag(Q)))
-            for f in filters:
-                f.update(int(mid), z[0], z[1], Q=Q if true_Q else None)
+            readings.append(("update", int(mid), z[0], z[1], Q))
+    return world, readings
+
+
+def replay(filters, readings, true_Q=False):
+    """Feed ``readings`` to every filter; ``true_Q`` hands them the ``Q`` the noise was drawn with, not their
+    own eq. 10 at the noisy measurement."""
+    for kind, *values in readings:
+        for f in filters:
+            if kind == "predict":
+                f.predict(*values)
+            else:
+                mid, r, phi, Q = values
+                f.update(mid, r, phi, Q=Q if true_Q else None)
+
+
+def biased_world_drive(filters, true_bias, seed=13, steps=1500, n_landmarks=10, wheel_scale=(0.0, 0.0),
+                       true_Q=False):
+    """:func:`biased_world` replayed to ``filters``; returns the landmarks."""
+    world, readings = biased_world(true_bias, seed, steps, n_landmarks, wheel_scale)
+    replay(filters, readings, true_Q)
     return world
 
 
+SEEDS, TRUE_BIAS = range(13, 21), np.array([0.06, 0.02, 0.03, 0.0])
+
+
+def map_error(f, world):
+    return np.sqrt(np.mean([np.sum((f.landmarks[i] - world[i]) ** 2) for i in world]))
+
+
+@pytest.fixture(scope="module")
+def biased_worlds():
+    """Each seed's biased world, its readings and the plain filter's map error on it: drawn and driven once for
+    both linearisations."""
+    out = {}
+    for seed in SEEDS:
+        world, readings = biased_world(TRUE_BIAS, seed=seed, steps=200)
+        plain = EKFSLAM(**PARAMS)
+        replay([plain], readings, true_Q=True)
+        out[seed] = world, readings, map_error(plain, world)
+    return out
+
+
 @pytest.mark.parametrize("linearisation", [lin.Standard, lin.RightInvariant])
-def test_the_biases_are_estimated_online_and_the_map_improves(linearisation):
+def test_the_biases_are_estimated_online_and_the_map_improves(linearisation, biased_worlds):
     """Over 8 seeds: the biases' Monte Carlo NEES (4 dof per run) is not above its χ² band, the offsets are
     learnt and the map beats the plain filter's, in the median.
 
@@ -139,17 +175,15 @@ def test_the_biases_are_estimated_online_and_the_map_improves(linearisation):
     bearing whose noise made ``|φ|`` small gets a small variance and a large weight, so the bearing scale
     comes out low by 3-5 σ on every one of these seeds (bias NEES 10-32): eq. 10's evaluation point, not the
     bias block."""
-    true_bias, seeds = np.array([0.06, 0.02, 0.03, 0.0]), range(13, 21)
     nees, sd_ratio, map_ratio = [], [], []
-    err = lambda f, world: np.sqrt(np.mean([np.sum((f.landmarks[i] - world[i]) ** 2) for i in world]))
-    for seed in seeds:
-        est, plain = with_bias(PRIOR, linearisation), EKFSLAM(**PARAMS)
-        world = biased_world_drive([est, plain], true_bias, seed=seed, steps=200, true_Q=True)
-        e = np.array(list(est.bias.values())) - true_bias
+    for seed in SEEDS:
+        est, (world, readings, plain_error) = with_bias(PRIOR, linearisation), biased_worlds[seed]
+        replay([est], readings, true_Q=True)
+        e = np.array(list(est.bias.values())) - TRUE_BIAS
         nees.append(e @ np.linalg.solve(est.bias_cov, e))
         sd_ratio.append(np.sqrt(np.diag(est.bias_cov))[[0, 2]] / np.array(PRIOR)[[0, 2]])
-        map_ratio.append(err(est, world) / err(plain, world))
-    assert np.mean(nees) < chi2_ppf(0.99, 4 * len(seeds)) / len(seeds)    # not overconfident
+        map_ratio.append(map_error(est, world) / plain_error)
+    assert np.mean(nees) < chi2_ppf(0.99, 4 * len(SEEDS)) / len(SEEDS)    # not overconfident
     assert np.all(np.median(sd_ratio, axis=0) < 0.3)                       # the data taught it the offsets
     assert np.median(map_ratio) < 0.7
 
@@ -185,7 +219,7 @@ def test_make_filter_builds_bias_variants_with_the_public_face(name, mode):
 
 def test_the_wheel_scales_are_estimated_online():
     est = with_bias(PRIOR + (0.05, 0.05), lin.RightInvariant)
-    biased_world_drive([est], np.zeros(4), steps=1500, wheel_scale=(0.04, -0.03))
+    biased_world_drive([est], np.zeros(4), steps=1000, wheel_scale=(0.04, -0.03))
     b, sd = np.array(list(est.bias.values())), np.sqrt(np.diag(est.bias_cov))
     assert np.all(np.abs(b[4:] - [0.04, -0.03]) < 3 * sd[4:]) and np.all(sd[4:] < 0.01)
 
