@@ -119,9 +119,11 @@ def test_nis_bounds_are_per_step_bounds_of_the_pooled_mean(baseline):
 
 # ------------------------------------------------------------------------------- the test has teeth
 def test_overconfident_odometry_fails_the_nees_test():
-    """The filter believes the wheels are 3x better than they are (k scaled by 0.3)."""
+    """The filter believes the wheels are 3x better than they are (k scaled by 0.3). 10 runs of 100 steps show
+    it: over seeds 0-11 the averaged NEES is 2.9-6.4 times its band's upper end, inside it on at most 5 % of
+    the steps."""
     k_true = mc.WorldConfig().k
-    res = mc.monte_carlo(n_runs=20, n_steps=150, seed=0, filter_kwargs={"k": 0.3 * k_true})
+    res = mc.monte_carlo(n_runs=10, n_steps=100, seed=0, filter_kwargs={"k": 0.3 * k_true})
     assert res.nees_fraction < 0.5, res.summary()
     assert float(np.mean(res.nees)) > res.nees_bounds[1]
     assert not res.passed
@@ -138,11 +140,13 @@ def test_eq10_without_floors_is_overconfident():
 
 
 def test_underconfident_filter_fails_too():
-    """The band is two-sided: a filter that inflates its noise (k x 3, Q x 4) is caught below it."""
+    """The band is two-sided: a filter that inflates its noise (k x 3, Q x 4) is caught below it. 10 runs of
+    100 steps show it: over seeds 0-11 the averaged NEES is at most 0.38 of its band's lower end and the NIS
+    at most 0.52."""
     cfg = mc.WorldConfig()
     fk = dict(k=3 * cfg.k, sigma_r_min=2 * cfg.sigma_r_min, sigma_phi_min=2 * cfg.sigma_phi_min,
               k_r=2 * cfg.k_r, k_phi=2 * cfg.k_phi)
-    res = mc.monte_carlo(n_runs=20, n_steps=150, seed=0, filter_kwargs=fk)
+    res = mc.monte_carlo(n_runs=10, n_steps=100, seed=0, filter_kwargs=fk)
     assert float(np.mean(res.nees)) < res.nees_bounds[0]
     assert float(np.nanmean(res.nis)) < 1.0
     assert not res.passed

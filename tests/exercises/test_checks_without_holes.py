@@ -2,11 +2,9 @@
 with a message that names the mistake. Every wrong answer here is built from the package's own functions."""
 
 import numpy as np
-import sympy as sp
 
 from checking import fails
-from ekfslam_edu.exercises import (ch00_introduction, ch01_motion, ch02_prediction, ch04_update, ch05_initialization,
-                                   ch05_symbolic)
+from ekfslam_edu.exercises import ch00_introduction, ch01_motion, ch02_prediction, ch04_update, ch05_initialization
 from ekfslam_edu.filter import textbook
 from ekfslam_edu.models import measurement, motion
 
@@ -96,6 +94,10 @@ def test_initialisation_jacobian_slips_are_named():
 
 # ------------------------------------------------------------------ the SymPy exercise refuses what SymPy did not derive
 def test_the_symbolic_exercise_refuses_numbers_typed_in_and_foreign_symbols():
+    import sympy as sp                                        # here, not at the top: only this test needs SymPy
+
+    from ekfslam_edu.exercises import ch05_symbolic
+
     def typed_in(x, y, theta, r, phi):
         _, G_p, G_z = measurement.inverse_observe(np.array([0.0, 0.0, 0.0]), 1.0, 0.0)
         return sp.Matrix(G_p), sp.Matrix(G_z)
