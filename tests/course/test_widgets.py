@@ -39,12 +39,14 @@ def close_figures():
 
 @pytest.fixture
 def shown(monkeypatch):
-    """Record the PNG of every figure a widget puts in its Output (``widgets.png_output``)."""
+    """Record the PNG of every figure a widget puts in its Output (``widgets.png_output``): the very bytes
+    shown, base64 as in the notebook, not a second rendering."""
     images, real = [], widgets.png_output
 
     def record(fig):
-        images.append(png(fig))
-        return real(fig)
+        output = real(fig)
+        images.append(output["data"]["image/png"])
+        return output
 
     monkeypatch.setattr(widgets, "png_output", record)
     return images
