@@ -5,15 +5,14 @@ refused up front naming file and row — the bad-value policy of ``data/README.m
 
 import gzip
 import json
-import shutil
 
 import numpy as np
 import pytest
 
 from command_checking import command_fails as fails
 from command_checking import tree
+from room_prefix import room_prefix
 from ekfslam_edu.datasets import mrclam, room
-from ekfslam_edu.datasets.room import DEFAULT_RUN
 
 T0 = 1248444175.0
 
@@ -89,13 +88,8 @@ def test_a_clean_mrclam_folder_is_accepted(tmp_path):
 
 # ------------------------------------------------------------------ the room run's files
 def room_copy(tmp_path):
-    d = tmp_path / "room"
-    d.mkdir()
-    for f in ("encoders.csv", "ground_truth.csv", "camera.json", "markers.csv", "robot.json", "observations.csv",
-              "frames.csv"):
-        shutil.copy(DEFAULT_RUN / f, d / f)
-    (d / "frames").symlink_to(DEFAULT_RUN / "frames")
-    return d
+    """The room run's first 5 s (its files, the frames linked): every corrupted cell below lies in it."""
+    return room_prefix(tmp_path / "room", 5.0, link_frames=True)
 
 
 def set_cell(path, row, column, value):
