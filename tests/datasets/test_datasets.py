@@ -60,11 +60,15 @@ N_FRAMES = 3
 
 
 def broken_copy(tmp_path):
-    """The CSV/JSON of the bundled run plus its first frames, with frames.csv and observations.csv cut."""
+    """The CSV/JSON of the bundled run plus its first frames, with frames.csv and observations.csv cut to them
+    and the encoders and the truth to their first second (50 rows each)."""
     dst = tmp_path / "run"
     (dst / "frames").mkdir(parents=True)
-    for name in ("encoders.csv", "ground_truth.csv", "camera.json", "markers.csv", "robot.json"):
+    for name in ("camera.json", "markers.csv", "robot.json"):
         shutil.copy(DEFAULT_RUN / name, dst / name)
+    for name in ("encoders.csv", "ground_truth.csv"):
+        header, *rows = (DEFAULT_RUN / name).read_text().splitlines()
+        (dst / name).write_text("\n".join([header] + [r for r in rows if float(r.split(",")[0]) < 1.0]) + "\n")
     lines = (DEFAULT_RUN / "frames.csv").read_text().splitlines()
     (dst / "frames.csv").write_text("\n".join(lines[: N_FRAMES + 1]) + "\n")
     for line in lines[1: N_FRAMES + 1]:
