@@ -18,12 +18,19 @@ from ekfslam_edu.util.atomic import MANIFEST
 N_FRAMES = 20
 
 
+SECONDS = 10.0
+
+
 def small_run(tmp_path, n_frames=N_FRAMES, name="run"):
-    """The bundled run's CSV/JSON with its first ``n_frames`` frames (linked, not copied)."""
+    """The bundled run's CSV/JSON with its first ``n_frames`` frames (linked, not copied), the encoders and the
+    truth cut to their first ``SECONDS`` (501 rows each, t = 0 … 10 s; the frames span 2 s)."""
     dst = tmp_path / name
     (dst / "frames").mkdir(parents=True)
-    for f in ("encoders.csv", "ground_truth.csv", "camera.json", "markers.csv", "robot.json"):
+    for f in ("camera.json", "markers.csv", "robot.json"):
         shutil.copy(DEFAULT_RUN / f, dst / f)
+    for f in ("encoders.csv", "ground_truth.csv"):
+        header, *rows = (DEFAULT_RUN / f).read_text().splitlines()
+        (dst / f).write_text("\n".join([header] + [r for r in rows if float(r.split(",")[0]) <= SECONDS]) + "\n")
     lines = (DEFAULT_RUN / "frames.csv").read_text().splitlines()[: n_frames + 1]
     (dst / "frames.csv").write_text("\n".join(lines) + "\n")
     for line in lines[1:]:
@@ -89,10 +96,10 @@ def test_truth_on_another_clock(tmp_path, capsys):
     rewrite(d / "ground_truth.csv", lambda rows: [f"{float(r.split(',')[0]) + 0.5:.3f}," + r.split(",", 1)[1]
                                                   for r in rows])
     msg = fails(capsys, run_args(d, tmp_path), "ground_truth.csv", "row 1", "offset +0.5")
-    assert "vs" not in msg                                    # says what differs, not "(7501 vs 7501 rows)"
+    assert "vs" not in msg                                    # says what differs, not "(501 vs 501 rows)"
     d2 = small_run(tmp_path, name="run2")
     rewrite(d2 / "ground_truth.csv", lambda rows: rows[::2])
-    fails(capsys, run_args(d2, tmp_path), "ground_truth.csv", "3751 rows", "7501 rows")
+    fails(capsys, run_args(d2, tmp_path), "ground_truth.csv", "251 rows", "501 rows")
 
 
 def test_an_impossible_encoder_increment(tmp_path, capsys):
@@ -110,8 +117,8 @@ def test_an_impossible_encoder_increment(tmp_path, capsys):
 def test_a_cut_short_last_row(tmp_path, capsys):
     d = small_run(tmp_path)
     text = (d / "encoders.csv").read_text()
-    (d / "encoders.csv").write_text(text[:-3])                # "…,15961" + "7\n" lost: two digits and the line end
-    fails(capsys, run_args(d, tmp_path), "encoders.csv", "row 7501", "cut short")
+    (d / "encoders.csv").write_text(text[:-3])                # "…,100" + "17\n" lost: two digits and the line end
+    fails(capsys, run_args(d, tmp_path), "encoders.csv", "row 501", "cut short")
 
 
 def test_a_binary_csv(tmp_path, capsys):
