@@ -194,15 +194,24 @@ def copy_learner(folder: Path, dest: Path, limit: int = 200 * 2**20) -> None:
             shutil.copyfile(p, dest / rel)
 
 
-def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Path) -> tuple[str, str]:
+def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Path, zygote=None) -> tuple[str, str]:
     """One exercise in a sandbox of its own: its own copy of the learner's folder, the package without the
-    exercise's answers; the check runs here on the plain data that comes back."""
+    exercise's answers; the check runs here on the plain data that comes back. With ``zygote``
+    (:class:`~ekfslam_edu.instructor.sandbox.Zygote`) the sandbox is forked from the learner's, else started."""
     timeout = spec["timeout"]
-    copy_learner(folder, scratch / "learner")
-    package = sandbox.package_copy(scratch / "pkg", e["exercise"], link=sandbox.read_only_copy(spec["isolation"]))
+    here = zygote.folder() if zygote is not None else scratch
+    copy_learner(folder, here / "learner")
+    package = sandbox.package_copy(here / "pkg", e["exercise"], link=sandbox.read_only_copy(spec["isolation"]))
     limits = {**LIMITS, **spec.get("limits", {}), "cpu": int(spec.get("cpu", 2 * timeout + 10))}
-    proc, rfd, wfd = sandbox.start(spec["isolation"], scratch, package, scratch / "learner", notebook,
-                                   [e["function"]], limits, spec.get("cells", "needed"))
+    if zygote is not None:
+        proc = None
+        try:
+            rfd, wfd = zygote.start(here, notebook, [e["function"]], limits, spec.get("cells", "needed"))
+        except OSError as exc:
+            return "error", f"the notebook could not be run: {' '.join(str(exc).split())[:200]}"
+    else:
+        proc, rfd, wfd = sandbox.start(spec["isolation"], scratch, package, here / "learner", notebook,
+                                       [e["function"]], limits, spec.get("cells", "needed"))
     endpoint = wire.Endpoint(rfd, wfd, trusted=True)
     endpoint.deadline = time.monotonic() + timeout
     timed_out = False
@@ -226,30 +235,42 @@ def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Pa
     finally:
         for fd in (rfd, wfd):
             os.close(fd)                                # an idle worker ends on its own when the wire closes
-        sandbox.stop(proc, grace=0.0 if timed_out or endpoint.timed_out else 2.0)
+        grace = 0.0 if timed_out or endpoint.timed_out else 2.0
+        if zygote is not None:
+            zygote.end(grace)                           # every process of this exercise gone before the next
+            shutil.rmtree(here, ignore_errors=True)
+        else:
+            sandbox.stop(proc, grace=grace)
 
 
 def grade_learner(spec: dict) -> list[dict]:
     """Grade one learner: ``spec["notebooks"]`` = ``[{"name", "path", "exercises"}]``; each exercise in its
-    own sandbox (:func:`grade_exercise`), each bad notebook its own status."""
+    own sandbox (:func:`grade_exercise`), forked from one zygote per learner under ``namespaces`` (unless
+    ``spec["zygote"]`` is false), each bad notebook its own status."""
     rows = []
-    for item in spec["notebooks"]:
-        path = Path(item["path"])
-        nb, status, detail = read_learner_notebook(path)
-        names = list(dict.fromkeys(e["function"] for e in item["exercises"]))
-        stubs = {n for n in names if nb is not None and _is_stub(nb, n)}
-        for e in item["exercises"]:
-            if nb is None:
-                got = (status, detail)
-            elif e["function"] in stubs:
-                got = ("not solved", f"not solved yet — {e['function']} still raises NotImplementedError")
-            else:
-                try:
-                    with tempfile.TemporaryDirectory(prefix="grade-") as tmp:
-                        got = grade_exercise(e, path.parent, path.name, spec, Path(tmp))
-                except (OSError, ValueError) as exc:      # an unreadable file of the learner's: this exercise only
-                    got = ("error", f"the learner's folder could not be copied: {' '.join(str(exc).split())[:200]}")
-            rows.append({"notebook": item["name"], "exercise": e["exercise"], "status": got[0], "detail": got[1]})
+    with tempfile.TemporaryDirectory(prefix="grade-learner-") as tmp, contextlib.ExitStack() as stack:
+        zygote = None
+        for item in spec["notebooks"]:
+            path = Path(item["path"])
+            nb, status, detail = read_learner_notebook(path)
+            names = list(dict.fromkeys(e["function"] for e in item["exercises"]))
+            stubs = {n for n in names if nb is not None and _is_stub(nb, n)}
+            for e in item["exercises"]:
+                if nb is None:
+                    got = (status, detail)
+                elif e["function"] in stubs:
+                    got = ("not solved", f"not solved yet — {e['function']} still raises NotImplementedError")
+                else:
+                    if spec["isolation"] == "namespaces" and spec.get("zygote", True) \
+                            and (zygote is None or not zygote.alive()):
+                        zygote = sandbox.Zygote(Path(tmp) / f"zygote-{len(rows)}")   # only for a learner who
+                        stack.callback(zygote.close)                                    # has something to run
+                    try:
+                        with tempfile.TemporaryDirectory(prefix="grade-") as scratch:
+                            got = grade_exercise(e, path.parent, path.name, spec, Path(scratch), zygote)
+                    except (OSError, ValueError) as exc:      # an unreadable file of the learner's: this exercise only
+                        got = ("error", f"the learner's folder could not be copied: {' '.join(str(exc).split())[:200]}")
+                rows.append({"notebook": item["name"], "exercise": e["exercise"], "status": got[0], "detail": got[1]})
     return rows
 
 

@@ -22,6 +22,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -162,6 +163,90 @@ def start(isolation: str, scratch: Path, package: Path, learner: Path, notebook:
     os.close(to_child)
     os.close(to_parent)
     return proc, from_child, from_parent
+
+
+class Zygote:
+    """One learner's namespaces, whose pid 1 (:func:`~ekfslam_edu.instructor.sandbox_enter.serve`, trusted)
+    imports numpy, IPython, matplotlib… once and forks each exercise from there: each in mount and pid
+    namespaces of its own, seeing only its own package copy and copy of the learner's folder (``folder``),
+    ended (every process of it) before the next one starts. The same isolation as :func:`start`, but the
+    start-up is paid once per learner, not once per exercise."""
+
+    def __init__(self, scratch: Path):
+        self.scratch, self.count, self.proc = Path(scratch), 0, None
+        (self.scratch / "x").mkdir(parents=True)
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        fontlist = font_list()
+        config = {"zygote": True, "scratch": str(self.scratch), "exercises": str(self.scratch / "x"),
+                  "data": str(DATA) if DATA.is_dir() else None, "python": sys.executable,
+                  "drop": os.geteuid() == 0, "control": theirs.fileno(),
+                  "fontlist": str(fontlist) if fontlist else None}
+        try:
+            self.proc = subprocess.Popen([*_unshare_command(), sys.executable, "-B", "-I", str(ENTER), json.dumps(config)],
+                                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL, pass_fds=(theirs.fileno(),),
+                                         cwd=str(self.scratch), start_new_session=True)
+        finally:
+            theirs.close()
+        self.control = ours
+        self.running = False
+
+    def folder(self) -> Path:
+        """A new exercise's folder: put its ``pkg`` (:func:`package_copy`) and ``learner`` copies in it."""
+        self.count += 1
+        path = self.scratch / "x" / str(self.count)
+        path.mkdir()
+        return path
+
+    def start(self, folder: Path, notebook: str, names: list[str], limits: dict, cells: str = "needed",
+              timeout: float = 120.0) -> tuple[int, int]:
+        """Run the worker of the exercise prepared in ``folder``; returns the parent's ends of its wire."""
+        if os.geteuid() == 0:
+            learner = folder / "learner"
+            for p in [learner, *learner.rglob("*")]:
+                os.chown(p, NOBODY, NOBODY, follow_symlinks=False)
+        to_child, from_parent = os.pipe()
+        from_child, to_parent = os.pipe()
+        request = {"op": "run", "id": folder.name, "notebook": notebook, "names": names, "limits": limits,
+                   "cells": cells}
+        try:
+            reply = self._ask(request, [to_child, to_parent], timeout)
+        finally:
+            os.close(to_child)
+            os.close(to_parent)
+        if not reply.get("started"):
+            os.close(from_child)
+            os.close(from_parent)
+            raise OSError(f"the exercise's sandbox could not be made: {reply.get('why', reply)}")
+        self.running = True
+        return from_child, from_parent
+
+    def end(self, grace: float = 0.0) -> None:
+        """End the running exercise: every process of it is gone when this returns (or the zygote is)."""
+        if self.running:
+            self.running = False
+            try:
+                self._ask({"op": "end", "grace": grace}, [], grace + 30)
+            except OSError:
+                self.close()                     # no answer: the whole sandbox goes, and the exercise with it
+
+    def _ask(self, request: dict, fds: list[int], timeout: float) -> dict:
+        self.control.settimeout(timeout)
+        socket.send_fds(self.control, [json.dumps(request).encode()], fds)
+        answer = self.control.recv(1 << 16)
+        if not answer:
+            raise OSError("the sandbox ended")
+        return json.loads(answer)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def close(self) -> None:
+        """End the zygote: its socket closed, pid 1 exits and the namespace with it; reaped."""
+        self.control.close()
+        if self.proc is not None:
+            stop(self.proc, grace=5.0)
+            self.proc = None
 
 
 @functools.lru_cache(maxsize=1)

@@ -9,11 +9,15 @@ nothing of the package; :mod:`~ekfslam_edu.instructor.sandbox` re-exports what i
 from __future__ import annotations
 
 import ctypes
+import importlib
 import json
 import os
 import resource
+import runpy
 import shutil
+import socket
 import sys
+import time
 from pathlib import Path
 
 NOBODY = 65534
@@ -53,8 +57,9 @@ def _bind(source: Path, root: Path, at: str, writable: bool = False):
         _mount(None, target, None, MS_BIND | MS_REMOUNT | MS_RDONLY | MS_NOSUID | MS_NODEV | MS_REC)
 
 
-def enter(config: dict) -> None:
-    """Build the sandbox's root, pivot into it, drop privileges, set the limits, exec the worker."""
+def _build_root(config: dict, zygote: bool) -> None:
+    """The fresh root on a tmpfs, pivoted into, the old one detached. ``zygote``: ``/x`` (the grader's folder of
+    prepared exercises) instead of one package copy and one learner folder; each exercise binds its own."""
     _mount(None, "/", None, MS_REC | MS_PRIVATE)
     root = Path(config["scratch"]) / "root"
     root.mkdir()
@@ -65,10 +70,17 @@ def enter(config: dict) -> None:
             os.symlink(os.readlink(p), root / system.lstrip("/"))
         elif p.is_dir():
             _bind(p, root, system)
-    _bind(Path(config["package"]) / "ekfslam_edu", root, "/pkg/ekfslam_edu")
-    if (Path(config["package"]) / "data").exists():
-        _bind((Path(config["package"]) / "data").resolve(), root, "/pkg/data")
-    _bind(Path(config["learner"]), root, "/home/learner", writable=True)
+    if zygote:
+        _bind(Path(config["exercises"]), root, "/x", writable=True)     # detached by each exercise (_exercise)
+        for mountpoint in ("pkg/ekfslam_edu", "home/learner"):
+            (root / mountpoint).mkdir(parents=True)
+        data = config.get("data")
+    else:
+        _bind(Path(config["package"]) / "ekfslam_edu", root, "/pkg/ekfslam_edu")
+        data = Path(config["package"]) / "data"
+        _bind(Path(config["learner"]), root, "/home/learner", writable=True)
+    if data and Path(data).exists():
+        _bind(Path(data).resolve(), root, "/pkg/data")
     for d in ("tmp", "proc", "dev", "old"):
         (root / d).mkdir(exist_ok=True)
     _mount("tmpfs", root / "tmp", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
@@ -88,9 +100,23 @@ def enter(config: dict) -> None:
     if _libc.syscall(155, str(root).encode(), str(root / "old").encode()) != 0:     # pivot_root (x86_64)
         raise OSError(ctypes.get_errno(), "pivot_root")
     os.chdir("/")
-    if _libc.umount2(b"/old", 2) != 0:                                               # MNT_DETACH
-        raise OSError(ctypes.get_errno(), "umount the old root")
+    _umount("/old")
     os.rmdir("/old")
+
+
+def _umount(path: str) -> None:
+    if _libc.umount2(path.encode(), 2) != 0:                                         # MNT_DETACH
+        raise OSError(ctypes.get_errno(), f"umount {path}")
+
+
+def enter(config: dict) -> None:
+    """Build the sandbox's root, pivot into it, drop privileges, set the limits, exec the worker; with
+    ``config["zygote"]``, serve one learner's exercises instead (:func:`serve`)."""
+    if config.get("zygote"):
+        _build_root(config, zygote=True)
+        serve(config)
+        return
+    _build_root(config, zygote=False)
     os.chdir("/home/learner")
     if config["drop"]:
         os.setgroups([])
@@ -120,7 +146,169 @@ def sandbox_environment(package: str) -> dict:
     return {**keep, "PYTHONPATH": package, "HOME": "/home/learner", "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin",
             "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MPLCONFIGDIR": "/tmp", "IPYTHONDIR": "/tmp/ipython"}
 
+# ------------------------------------------------------------------ the zygote: one learner, many exercises
+#: what every exercise's worker imports anyway (none of it the package): imported once per learner
+PRELOAD = ("numpy", "IPython.core.interactiveshell", "IPython.core.inputtransformer2", "matplotlib.pyplot",
+           "scipy.linalg", "scipy.optimize", "scipy.stats", "scipy.spatial.transform", "cv2")
+CLONE_NEWNS, CLONE_NEWPID = 0x00020000, 0x20000000
 
+
+def serve(config: dict) -> None:
+    """pid 1 of one learner's namespaces, trusted: import :data:`PRELOAD` once, then for each ``run`` request
+    on the control socket fork an exercise (:func:`_exercise`), and for each ``end`` end it. No learner code
+    runs in this process, nor anything of the package; the grader closing the socket ends it (and, pid 1
+    gone, every process of the namespace)."""
+    os.environ.clear()
+    os.environ.update(sandbox_environment("/pkg"))
+    os.chdir("/tmp")
+    for name in PRELOAD:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - a library this machine lacks: the worker imports it (or fails) itself
+            pass
+    control = socket.socket(fileno=config["control"])
+    current = None                                     # (exercise pid, worker pid)
+    while True:
+        try:
+            message, fds, _, _ = socket.recv_fds(control, 1 << 20, 2)
+        except OSError:
+            message, fds = b"", []
+        if not message:
+            os._exit(0)
+        request = json.loads(message)
+        if request["op"] == "run" and current is None and len(fds) == 2:
+            try:
+                current = _fork_exercise(config, request, fds, control)
+                reply = {"started": True}
+            except OSError as exc:
+                reply = {"started": False, "why": f"{exc}"}
+        elif request["op"] == "end" and current is not None:
+            reply = {"ended": _end(current, float(request.get("grace", 0)))}
+            current = None
+        else:
+            reply = {"refused": request.get("op")}
+        for fd in fds:
+            os.close(fd)
+        control.send(json.dumps(reply).encode())
+
+
+def _fork_exercise(config, request, fds, control):
+    """Fork the exercise (its own mount and pid namespaces, :func:`_exercise`); ``(its pid, the worker's)``."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            control.close()
+            os.close(r)
+            _exercise(config, request, fds, w)
+        finally:
+            os._exit(111)
+    os.close(w)
+    got = b""
+    while len(got) < 8:
+        chunk = os.read(r, 8 - len(got))
+        if not chunk:
+            break
+        got += chunk
+    os.close(r)
+    if len(got) < 8:
+        os.waitpid(pid, 0)
+        raise OSError("the exercise's namespaces could not be made")
+    return pid, int.from_bytes(got, "little")
+
+
+def _exercise(config, request, fds, pid_pipe):
+    """Trusted: new mount and pid namespaces; this exercise's package copy (read-only) and learner folder
+    bound, a fresh ``/tmp``; the zygote's ``/x``, ``/proc`` and ``/tmp`` detached, so nothing of another
+    exercise is reachable; then fork the worker, pid 1 of the new pid namespace, and wait for it."""
+    if _libc.unshare(CLONE_NEWNS | CLONE_NEWPID) != 0:
+        raise OSError(ctypes.get_errno(), "unshare")
+    _mount(None, "/", None, MS_REC | MS_PRIVATE)
+    here = Path("/x") / request["id"]
+    for source, at, writable in ((here / "pkg" / "ekfslam_edu", "/pkg/ekfslam_edu", False),
+                                 (here / "learner", "/home/learner", True)):
+        _bind(source, Path("/"), at, writable)
+    fonts = {p.name: p.read_bytes() for p in Path("/tmp").glob("fontlist-*.json")}
+    for path in ("/x", "/tmp", "/proc"):
+        _umount(path)
+    _mount("tmpfs", "/tmp", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
+    for name, data in fonts.items():
+        Path("/tmp", name).write_bytes(data)
+    worker = os.fork()
+    if worker == 0:
+        try:
+            _worker(config, request, fds)
+        finally:
+            os._exit(112)
+    os.write(pid_pipe, worker.to_bytes(8, "little"))
+    os.close(pid_pipe)
+    _, status = os.waitpid(worker, 0)            # pid 1 reaped: every process of its namespace is gone
+    os._exit(os.waitstatus_to_exitcode(status) & 0xFF)
+
+
+def _worker(config, request, fds):
+    """pid 1 of the exercise's pid namespace: its own ``/proc``, the learner's uid (or no capability left),
+    the sandbox's environment, then the worker module from this exercise's package copy."""
+    rfd, wfd = fds
+    _mount("proc", "/proc", "proc", MS_NOSUID | MS_NODEV)
+    for fd in range(3, 1024):                      # only the wire crosses into the learner's process
+        if fd not in (rfd, wfd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+    os.chdir("/home/learner")
+    if config["drop"]:
+        os.setgroups([])
+        os.setgid(NOBODY)
+        os.setuid(NOBODY)
+    else:
+        _drop_capabilities()
+    sys.path[:0] = ["/home/learner", "/pkg"]       # as ``python -m`` with PYTHONPATH=/pkg in /home/learner
+    numpy = sys.modules.get("numpy")
+    if numpy is not None:
+        numpy.random.seed()                        # a fresh global stream, as a fresh interpreter has
+    sys.argv = ["-m", request["notebook"], json.dumps(request["names"]), str(rfd), str(wfd),
+                json.dumps(request["limits"]), request.get("cells", "needed")]
+    code = 0
+    try:
+        runpy.run_module("ekfslam_edu.instructor.sandbox_worker", run_name="__main__", alter_sys=True)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - the learner's streams: whatever they are, this process ends
+                pass
+    os._exit(code)
+
+
+def _drop_capabilities() -> None:
+    """Root of a user namespace (an unprivileged grader): no capability left, none regained by an exec."""
+    for cap in range(64):
+        _libc.prctl(24, cap, 0, 0, 0)                                                # PR_CAPBSET_DROP
+    header = (ctypes.c_uint32 * 2)(0x20080522, 0)                                    # _LINUX_CAPABILITY_VERSION_3
+    _libc.capset(header, (ctypes.c_uint32 * 6)())
+
+
+def _end(current, grace: float) -> int:
+    """End the exercise: with ``grace``, let its worker exit on its own first; then kill it (pid 1: with it
+    every process of its namespace) and reap. Returns the exercise's exit status."""
+    pid, worker = current
+    deadline = time.monotonic() + grace
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return status
+        if time.monotonic() >= deadline:
+            break
+        time.sleep(0.005)
+    try:
+        os.kill(worker, 9)
+    except ProcessLookupError:
+        pass
+    return os.waitpid(pid, 0)[1]
 
 
 if __name__ == "__main__":

@@ -26,16 +26,24 @@ def write_nb(path, *sources):
 
 
 class Probe:
-    """A notebook defining ``probe`` run in a sandbox for exercise ``observe``; ``call`` asks it over the wire."""
+    """A notebook defining ``probe`` run in a sandbox for exercise ``observe``; ``call`` asks it over the wire.
+    Under ``namespaces`` the sandbox is forked from a learner's zygote, as ``grade`` runs it."""
 
-    def __init__(self, tmp_path, source, limits=None, level=LEVEL, exercise="observe"):
+    def __init__(self, tmp_path, source, limits=None, level=LEVEL, exercise="observe", zygote=None):
         self.scratch = tmp_path / "scratch"
-        self.scratch.mkdir()
-        learner = self.scratch / "learner"
+        self.scratch.mkdir(parents=True, exist_ok=True)
+        self.zygote = zygote if zygote is not None or level != "namespaces" else sandbox.Zygote(self.scratch / "z")
+        here = self.zygote.folder() if self.zygote is not None else self.scratch
+        learner = here / "learner"
         write_nb(learner / "nb.ipynb", textwrap.dedent(source))
-        package = sandbox.package_copy(self.scratch / "pkg", exercise)
-        self.proc, rfd, wfd = sandbox.start(level, self.scratch, package, learner, "nb.ipynb", ["probe"],
-                                            {**LIMITS, **(limits or {})})
+        package = sandbox.package_copy(here / "pkg", exercise, link=self.zygote is not None)
+        if self.zygote is not None:
+            self.proc = None
+            rfd, wfd = self.zygote.start(here, "nb.ipynb", ["probe"], {**LIMITS, **(limits or {})})
+        else:
+            self.proc, rfd, wfd = sandbox.start(level, self.scratch, package, learner, "nb.ipynb", ["probe"],
+                                                {**LIMITS, **(limits or {})})
+        self.learner = learner
         self.endpoint = wire.Endpoint(rfd, wfd, trusted=True)
         self.endpoint.deadline = time.monotonic() + 60
         self.ready = self.endpoint.decode(self.endpoint.receive()["ready"])
@@ -44,8 +52,15 @@ class Probe:
         self.endpoint.deadline = time.monotonic() + within
         return self.ready["probe"](*args)
 
-    def stop(self):
-        sandbox.stop(self.proc)
+    def stop(self, keep_zygote=False):
+        for fd in (self.endpoint.rfd, self.endpoint.wfd):
+            os.close(fd)
+        if self.zygote is None:
+            sandbox.stop(self.proc)
+            return
+        self.zygote.end()
+        if not keep_zygote:
+            self.zygote.close()
 
 
 ATTEMPT = """
@@ -184,21 +199,25 @@ def probe():
             while True:                        # the daemon: keeps writing, holds every inherited fd
                 with open("/home/learner/daemon.log", "a") as f:
                     f.write("x")
-                time.sleep(0.1)
+                time.sleep(0.02)
         os._exit(0)
     while True:                                # never answers (asleep: the wall limit, not the CPU one)
         time.sleep(1)
 """)
-    log = p.scratch / "learner" / "daemon.log"
+    log = p.learner / "daemon.log"
     try:
         with pytest.raises(wire.WireTimeout):
-            p.call(within=2)
+            p.call(within=0.3)
+        started = time.monotonic()
+        while not log.exists() and time.monotonic() - started < 20:      # the daemon did start
+            time.sleep(0.02)
+        assert log.exists()
     finally:
         p.stop()
-    time.sleep(0.5)
-    size = log.stat().st_size if log.exists() else 0
-    time.sleep(1.0)
-    assert (log.stat().st_size if log.exists() else 0) == size          # nothing writes any more
+    time.sleep(0.1)
+    size = log.stat().st_size
+    time.sleep(0.3)                                                     # 15 writes, were it alive
+    assert log.stat().st_size == size                                   # nothing writes any more
 
 
 @needs_namespaces
