@@ -60,9 +60,15 @@ def make_dataset(folder: Path, robots=(1,), gz=True, seed=0):
     return folder
 
 
+@pytest.fixture(scope="module")
+def ds_template(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("template") / "mr", robots=(1, 2))
+
+
 @pytest.fixture
-def ds(tmp_path):
-    return make_dataset(tmp_path / "mr", robots=(1, 2))
+def ds(tmp_path, ds_template):
+    """A fresh copy of the two-robot synthetic folder, for each test to read or corrupt (written once, copied)."""
+    return Path(shutil.copytree(ds_template, tmp_path / "mr"))
 
 
 # ------------------------------------------------------------------ loader
