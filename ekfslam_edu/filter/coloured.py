@@ -65,6 +65,13 @@ class ColouredEKFSLAM(EKFSLAM):
         if dt is not None:
             self.time += float(dt)
 
+    def _stepped(self, dt: list | None) -> None:
+        if dt is not None:
+            for d in dt:                  # one addition per step, as predict makes them
+                self.time += d
+
+    _predict_on_floats = predict
+
     def _bring_forward(self, marker_id: int) -> None:
         dt = self.time - self._used[marker_id]
         if dt <= 0:

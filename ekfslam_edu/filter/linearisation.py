@@ -36,8 +36,8 @@ class Standard:
     def __init__(self, pose: np.ndarray):
         pass
 
-    def predicted(self, pose: np.ndarray) -> None:
-        """The prediction is done; ``pose`` is ``ξ̂_{k+1|k}``."""
+    def predicted(self, x: float, y: float) -> None:
+        """The prediction is done; ``(x, y)`` is the position of ``ξ̂_{k+1|k}``."""
 
     def motion_jacobian(self, new_pose: np.ndarray, G_xi: np.ndarray) -> np.ndarray:
         """``G_ξ`` (eq. 3) for the step that ends at ``new_pose``: the model's, with :meth:`motion_column`."""
@@ -79,8 +79,7 @@ class FirstEstimates(Standard):
     name: ClassVar[str] = "fej"
 
     def __init__(self, pose: np.ndarray):
-        self._propagated = np.array(pose[:2], dtype=float)   # p̂_{k|k−1}
-        self._px, self._py = float(pose[0]), float(pose[1])
+        self._px, self._py = float(pose[0]), float(pose[1])   # p̂_{k|k−1}
         self._first: dict[int, np.ndarray] = {}              # marker id → m̂ at initialisation
 
     @property
@@ -91,18 +90,17 @@ class FirstEstimates(Standard):
     @property
     def propagated_position(self) -> np.ndarray:
         """``p̂_{k|k−1}``: the robot position after the last prediction, before its updates."""
-        return self._propagated.copy()
+        return np.array([self._px, self._py])
 
-    def predicted(self, pose: np.ndarray) -> None:
-        self._propagated = np.array(pose[:2], dtype=float)
-        self._px, self._py = float(pose[0]), float(pose[1])
+    def predicted(self, x: float, y: float) -> None:
+        self._px, self._py = x, y
 
     def motion_column(self, x: float, y: float, g0: float, g1: float) -> tuple[float, float]:
         return -(y - self._py), x - self._px
 
     def jacobian_at_first_estimates(self, marker_id: int) -> np.ndarray:
         """``H_ν`` (eq. 13) of ``marker_id`` at ``p̂_{k|k−1}`` and its first estimate: what the update uses."""
-        pose = np.array([self._propagated[0], self._propagated[1], 0.0])
+        pose = np.array([self._px, self._py, 0.0])
         return measurement.observe_unchecked(pose, self._first[int(marker_id)])[1]
 
     def observation_jacobian(self, marker_id: int, H_nu: np.ndarray) -> np.ndarray:
@@ -110,8 +108,8 @@ class FirstEstimates(Standard):
 
     def landmark_jacobian(self, m: np.ndarray, G_p: np.ndarray) -> np.ndarray:
         G = G_p.copy()
-        G[0, 2] = -(m[1] - self._propagated[1])
-        G[1, 2] = m[0] - self._propagated[0]
+        G[0, 2] = -(m[1] - self._py)
+        G[1, 2] = m[0] - self._px
         return G
 
     def added(self, marker_id: int, m: np.ndarray) -> None:

@@ -133,3 +133,12 @@ def joseph_update(P: np.ndarray, K: np.ndarray, H_nu: np.ndarray, cols: list, Q:
     out -= (AHt - K @ Q) @ K.T                       # A - A Hᵀ Kᵀ + K Q Kᵀ
     out += out.T.copy()                              # restore the exact symmetry lost to rounding
     out *= 0.5
+
+
+def all_finite(*arrays: np.ndarray) -> bool:
+    """Every entry of every array finite."""
+    # logical_and.reduce is what ndarray.all() calls, without its Python-level wrapper (run on every step)
+    for a in arrays:
+        if not np.logical_and.reduce(np.isfinite(a), axis=None):
+            return False
+    return True

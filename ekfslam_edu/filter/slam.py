@@ -35,8 +35,9 @@ from ekfslam_edu.filter import numerics
 from ekfslam_edu.filter.bias import BiasBlock
 from ekfslam_edu.filter.linearisation import Standard
 from ekfslam_edu.filter.results import ObservationRefused, UpdateResult
-from ekfslam_edu.filter.state import LANDMARK_DIM, POSE_DIM, StateStore
-from ekfslam_edu.models import chi2, measurement, motion
+from ekfslam_edu.filter.prediction import Prediction
+from ekfslam_edu.filter.state import LANDMARK_DIM, POSE_DIM
+from ekfslam_edu.models import chi2, measurement
 from ekfslam_edu.models.geometry import wrap_angle
 from ekfslam_edu.models.noise import RangeBearing, WheelSlip
 from ekfslam_edu.util import validate as _validate
@@ -57,21 +58,13 @@ def chi2_gate_2dof(probability: float) -> float:
     return chi2.chi2_ppf(probability, 2)
 
 
-def _finite(*arrays) -> bool:
-    # logical_and.reduce is what ndarray.all() calls, without its Python-level wrapper (run on every step)
-    for a in arrays:
-        if not np.logical_and.reduce(np.isfinite(a), axis=None):
-            return False
-    return True
-
-
 def _model_field(model: str, name: str, doc: str) -> property:
     """A noise constant as a property: read from the model ``model``; set by replacing the model (checked)."""
     return property(lambda self: getattr(getattr(self, model), name),
                     lambda self, v: setattr(self, model, replace(getattr(self, model), **{name: v})), doc=doc)
 
 
-class EKFSLAM(StateStore):
+class EKFSLAM(Prediction):
     """EKF-SLAM for a differential-drive robot observing point landmarks by range and bearing.
 
     Parameters
@@ -194,59 +187,6 @@ class EKFSLAM(StateStore):
         S = H_nu @ self._cov[np.ix_(cols, cols)] @ H_nu.T + Q
         return z_hat, 0.5 * (S + S.T)
 
-    # ------------------------------------------------------------ prediction, eq. 5-8
-    def predict(self, ds_l: float, ds_r: float, dt: float | None = None) -> None:
-        """Move the robot by wheel displacements ``ds_l``, ``ds_r`` (metres) over ``dt`` seconds (``None``: unknown).
-
-        The pose moves by eq. 1 (the mean prediction, eq. 5); the covariance follows eq. 6 (with ``G_t``, eq. 7, and
-        ``G_u = F G_u′``, eq. 8) in blocks: ``Σ_ξξ ← G_ξ Σ_ξξ G_ξᵀ + G_u′ Σ_u G_u′ᵀ`` (``Σ_u``: the odometry
-        model's ``cov(ds_l, ds_r, dt)``, eq. 2) and ``Σ_ξm ← G_ξ Σ_ξm``; the map block is untouched.
-        With the wheels' scale biases, eq. 1 runs on ``(1 + s) Δs`` and eq. 6 gains their columns.
-        """
-        ds_l, ds_r = finite_scalar(ds_l, "ds_l"), finite_scalar(ds_r, "ds_r")
-        dt = None if dt is None else nonnegative_scalar(dt, "dt")
-        if self.bias_block is not None and self.bias_block.has_wheels:
-            if not biases.predict_with_wheel_scales(self._mu, self._cov, self._n, ds_l, ds_r, dt, self.wheelbase,
-                                                     self.linearisation, self.odometry):
-                self._refuse_prediction(ds_l, ds_r)
-        else:
-            self._predict_blocks(ds_l, ds_r, dt)
-        self.linearisation.predicted(self._mu[:3])
-
-    def _refuse_prediction(self, ds_l: float, ds_r: float, *values: float) -> None:   # unless all values are finite
-        if not values or not all(map(math.isfinite, values)):
-            raise ValueError(f"predict(ds_l={ds_l!r}, ds_r={ds_r!r}) gives a non-finite state: ds_l, ds_r or the filter's "
-                             f"wheelbase={self.wheelbase!r}, odometry={self.odometry!r} are too extreme")
-
-    def _predict_blocks(self, ds_l: float, ds_r: float, dt: float | None) -> None:
-        """eq. 5-8 in scalars: ``G_ξ = I + g e_θᵀ`` (eq. 3), so ``Σ_ξξ`` takes a few float products and
-        ``Σ_ξm ← G_ξ Σ_ξm`` adds ``g`` times the heading row to the x, y rows. That product is deferred: ``g`` is
-        added to the pending sum (:class:`~ekfslam_edu.filter.state.StateStore`'s ``_cov``) when a bound shows that
-        applying it stays finite; otherwise it is applied now, in a buffer, checked, copied."""
-        n, P, mu, b = self._n, self._P, self._mu, self.wheelbase
-        x, y, th, ds, c, s = motion.odometry_step_scalars(*mu[:3].tolist(), ds_l, ds_r, b)      # eq. 1
-        g0, g1 = self.linearisation.motion_column(x, y, -ds * s, ds * c)                     # eq. 3
-        (s00, s01), (s10, s11) = self.odometry.cov_unchecked(ds_l, ds_r, dt).tolist()       # Σ_u, eq. 2
-        a, ib = ds / (2.0 * b), 1.0 / b                                                      # G_u′, eq. 4
-        u00, u01, u10, u11 = 0.5 * c + a * s, 0.5 * c - a * s, 0.5 * s - a * c, 0.5 * s + a * c
-        t00, t01 = s00 * u00 + s01 * u01, s10 * u00 + s11 * u01      # Σ_u G_u′ᵀ, column by column
-        t10, t11 = s00 * u10 + s01 * u11, s10 * u10 + s11 * u11
-        t20, t21 = (s01 - s00) * ib, (s11 - s10) * ib
-        (p00, p01, p02), (p10, p11, p12), (_, _, p22) = P[:3, :3].tolist()
-        q00, q01, q02 = p00 + g0 * p02, p01 + g0 * p12, p02 + g0 * p22                    # G_ξ Σ_ξξ, rows 0-1
-        q10, q11, q12 = p10 + g1 * p02, p11 + g1 * p12, p12 + g1 * p22
-        r00 = q00 + q02 * g0 + (u00 * t00 + u01 * t01)                                        # eq. 6, robot block
-        r01 = 0.5 * ((q01 + q02 * g1) + (q10 + q12 * g0)) + (u00 * t10 + u01 * t11)
-        r02, r12 = q02 + (u00 * t20 + u01 * t21), q12 + (u10 * t20 + u11 * t21)
-        r11, r22 = q11 + q12 * g1 + (u10 * t10 + u11 * t11), p22 + (t21 - t20) * ib
-        if not math.isfinite(x + y + th + r00 + r01 + r02 + r11 + r12 + r22 + g0 + g1):   # a finite sum: all finite
-            self._refuse_prediction(ds_l, ds_r, x, y, th, r00, r01, r02, r11, r12, r22, g0, g1)
-        if n > 3 and not self._defer_cross(g0, g1, n) and not self._cross_now(g0, g1, n):    # eq. 6, robot-map
-            self._refuse_prediction(ds_l, ds_r, *self._cross_buffer[:, :n - 3].ravel().tolist())
-        mu[0], mu[1], mu[2] = x, y, th
-        P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2] = r00, r01, r02, r11, r12, r22
-        P[1, 0], P[2, 0], P[2, 1] = r01, r02, r12
-
     # ------------------------------------------------------------ update / augmentation
     def refusal(self, r: float, phi: float, new: bool = True) -> tuple[str, str] | None:
         """``None`` if an observation ``(r, φ)`` is usable, else ``(reason, message)`` — what :meth:`update`
@@ -314,7 +254,7 @@ class EKFSLAM(StateStore):
         then the linearisation's own step (the invariant retraction). Consider mode keeps the biases."""
         n, P, h = self._n, self._cov, self._head
         # W Wᵀ = K S Kᵀ ≤ Σ, so finite W and K mean Σ − W Wᵀ cannot overflow
-        if not _finite(new_mu, K):
+        if not numerics.all_finite(new_mu, K):
             raise ValueError(f"the update with marker {marker_id} gives a non-finite state: "
                              "the observation or Q is too extreme")
         consider = self.bias_block is not None and self.bias_block.consider
@@ -329,7 +269,7 @@ class EKFSLAM(StateStore):
         if self.joseph:
             out = self._joseph_scratch(n)
             numerics.joseph_update(P[:n, :n], K, H_nu, cols, Q, out)
-            if not _finite(out):
+            if not numerics.all_finite(out):
                 raise ValueError(f"the Joseph-form update with marker {marker_id} gives a non-finite Σ")
             P[:n, :n] = out
         else:
@@ -358,7 +298,7 @@ class EKFSLAM(StateStore):
             block = 0.5 * (block + block.T)
             if self.bias_block is not None:
                 cross, block = biases.landmark_bias_terms(self._cov, n, G_p, G_z @ dzc_db, cross, block)
-        if not _finite(m, cross, block):
+        if not numerics.all_finite(m, cross, block):
             raise ValueError(f"new marker {marker_id} (r={z[0]!r}, phi={z[1]!r}) gives a non-finite "
                              "landmark or covariance: the observation or Q is too extreme")
         if n + 2 > min(self._mu.size, self._cov.shape[0]):   # the store or Σ's rows are full

@@ -93,17 +93,22 @@ class StateStore:
     def _defer_cross(self, g0: float, g1: float, n: int) -> bool:
         """Add the prediction's ``g`` to the pending sum if ``|Σ_ξm| + |Σ g| |Σ_θm|`` (entry by entry, bounded by
         the maxima at the last application) is finite, so applying it later cannot overflow; else ``False``."""
-        bound = self._cross_bound
-        if bound is None:                       # Σ was read (maybe written) since: the maxima are re-read
-            if self._pending is not None:
-                self._apply_pending()
-            bound = self._cross_bound = (float(np.abs(self._P[:2, 3:n]).max()), float(np.abs(self._P[2, 3:n]).max()))
+        bound = self._cross_maxima(n)
         pending = self._pending
         a0, a1 = (g0, g1) if pending is None else (pending[0] + g0, pending[1] + g1)
         if not math.isfinite(bound[0] + max(abs(a0), abs(a1)) * bound[1]):
             return False
         self._pending = (a0, a1, n)
         return True
+
+    def _cross_maxima(self, n: int) -> tuple[float, float]:
+        """The maxima of ``|Σ_ξm|`` and ``|Σ_θm|`` that bound the pending sum (re-read, after applying the sum, when
+        Σ was read, maybe written, since)."""
+        if self._cross_bound is None:
+            if self._pending is not None:
+                self._apply_pending()
+            self._cross_bound = (float(np.abs(self._P[:2, 3:n]).max()), float(np.abs(self._P[2, 3:n]).max()))
+        return self._cross_bound
 
     def _cross_now(self, g0: float, g1: float, n: int) -> bool:
         """``Σ_ξm ← G_ξ Σ_ξm`` applied now (after the pending sum) through a buffer; ``False``, with Σ_ξm left as

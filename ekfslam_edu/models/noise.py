@@ -67,6 +67,13 @@ class WheelSlip:
         sl, sr = self.k * ds_l, self.k * ds_r
         return np.array([[sl * sl, 0.0], [0.0, sr * sr]])
 
+    def cov_steps(self, ds_l: np.ndarray, ds_r: np.ndarray, dt: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`cov_unchecked` of many steps at once, ``(K, 2, 2)``: the same products, so the same bits."""
+        sl, sr = self.k * ds_l, self.k * ds_r
+        out = np.zeros((np.size(sl), 2, 2))
+        out[:, 0, 0], out[:, 1, 1] = sl * sl, sr * sr
+        return out
+
     def sample(self, rng: np.random.Generator, ds_l: ArrayLike, ds_r: ArrayLike, dt: ArrayLike | None = None,
                size: tuple = ()) -> np.ndarray:
         """Draws of the wheel-displacement error ``[e_l, e_r] ~ N(0, Σ_u)``, shape ``size + broadcast(ds) + (2,)``.

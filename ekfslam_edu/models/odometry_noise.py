@@ -112,6 +112,17 @@ class ForwardHeading:
         h = 0.25 * b * b * vt                                     # (b/2)² σ_θ²
         return np.array([[vs + h, vs - h], [vs - h, vs + h]])
 
+    def cov_steps(self, ds_l: np.ndarray, ds_r: np.ndarray, dt: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`cov_unchecked` of many steps at once, ``(K, 2, 2)``, from :meth:`variances` (the same products
+        in the same order, so the same bits)."""
+        b = self._b()
+        vs, vt = self.variances(ds_l, ds_r)
+        h = 0.25 * b * b * vt
+        out = np.empty((np.size(vs), 2, 2))
+        out[:, 0, 0] = out[:, 1, 1] = vs + h
+        out[:, 0, 1] = out[:, 1, 0] = vs - h
+        return out
+
     def sample(self, rng: np.random.Generator, ds_l: ArrayLike, ds_r: ArrayLike, dt: ArrayLike | None = None,
                size: tuple = ()) -> np.ndarray:
         """Draws of the wheel errors ``[e_l, e_r] ~ N(0, Σ_u)``, shape ``size + broadcast(ds) + (2,)``:

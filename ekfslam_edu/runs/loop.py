@@ -63,17 +63,19 @@ def drive(slam: EKFSLAM, events: Iterable, association: Association | None = Non
     t_start = time.perf_counter()
     if association is not None:
         association.reset()
-    pose_t, poses, covs, updates = [], [], [], []
+    pose_t, updates = [], []
+    steps = _Steps(slam, bar)
     tr = Trace(slam=slam, pose_t=np.empty(0), poses=np.empty((0, 3)), pose_covs=np.empty((0, 3, 3)),
                association=association)
     for ev in events:
         kind = ev[0]
         if kind == PREDICT:
-            if len(ev) > 3:
-                slam.predict(ev[1], ev[2], ev[3])
-            else:
-                slam.predict(ev[1], ev[2])
+            steps.predict(ev)
+        elif kind == POSE:
+            pose_t.append(ev[1])
+            steps.pose()
         elif kind == FRAME:
+            steps.flush()
             obs, true_ids, t = ev[1], ev[2], ev[3]
             tr.frame_t.append(t)
             if association is None:
@@ -108,21 +110,71 @@ def drive(slam: EKFSLAM, events: Iterable, association: Association | None = Non
                 tr.frame_landmark_ids.append(slam.landmark_ids)
             if record_covariances:
                 tr.frame_covs.append(slam.cov)
-        elif kind == POSE:
-            pose_t.append(ev[1])
-            poses.append(slam.pose)
-            covs.append(slam.pose_cov)
-            if bar is not None and len(poses) % 500 == 0:
-                bar.update(500)
         else:
             raise ValueError(f"events: unknown event kind {kind!r}")
+    steps.flush()
     if association is not None:
         association.finish(slam)          # landmarks still provisional never made it into the map
+    tr.poses, tr.pose_covs = steps.recorded()
     if bar is not None:
-        bar.update(len(poses) - bar.n)
+        bar.update(len(tr.poses) - bar.n)
     tr.pose_t = np.asarray(pose_t, dtype=float)
-    tr.poses = np.asarray(poses, dtype=float).reshape(-1, 3)
-    tr.pose_covs = np.asarray(covs, dtype=float).reshape(-1, 3, 3)
     tr.updates = updates
     tr.seconds = time.perf_counter() - t_start
     return tr
+
+
+class _Steps:
+    """The predictions and pose records between two frames, handed to the filter as one run of steps
+    (``predict_steps``: the same bits as ``predict`` after ``predict``, without a Python call per view); a filter
+    without it (a learner's own) predicts and is read step by step, as the events say."""
+
+    def __init__(self, slam: Any, bar: Any):
+        self.slam, self.bar, self.batched = slam, bar, callable(getattr(slam, "predict_steps", None))
+        self.ds_l, self.ds_r, self.dt, self.marks = [], [], None, []   # marks: steps done when each pose is recorded
+        self.poses, self.covs, self.n_recorded = [], [], 0
+
+    def predict(self, ev: tuple) -> None:
+        if not self.batched:
+            self.slam.predict(*ev[1:])
+            return
+        dt = ev[3] if len(ev) > 3 else None
+        if self.ds_l and (dt is None) != (self.dt is None):   # a run of steps is all with dt or all without
+            self.flush()
+        if not self.ds_l:
+            self.dt = None if dt is None else []
+        self.ds_l.append(ev[1])
+        self.ds_r.append(ev[2])
+        if dt is not None:
+            self.dt.append(dt)
+
+    def pose(self) -> None:
+        if not self.batched:
+            self.poses.append(np.asarray(self.slam.pose, dtype=float).reshape(1, 3))
+            self.covs.append(np.asarray(self.slam.pose_cov, dtype=float).reshape(1, 3, 3))
+            self._advance(1)
+        else:
+            self.marks.append(len(self.ds_l))
+
+    def flush(self) -> None:
+        if not self.batched or not (self.marks or self.ds_l):
+            return
+        if self.ds_l:
+            poses, covs = self.slam.predict_steps(self.ds_l, self.ds_r, self.dt)
+        else:
+            poses, covs = self.slam.pose[None], self.slam.pose_cov[None]
+        self.poses.append(poses[self.marks])
+        self.covs.append(covs[self.marks])
+        self._advance(len(self.marks))
+        self.ds_l, self.ds_r, self.dt, self.marks = [], [], None, []
+
+    def _advance(self, n: int) -> None:
+        before, self.n_recorded = self.n_recorded, self.n_recorded + n
+        if self.bar is not None and self.n_recorded // 500 > before // 500:
+            self.bar.update(500 * (self.n_recorded // 500 - before // 500))
+
+    def recorded(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.poses:
+            return np.empty((0, 3)), np.empty((0, 3, 3))
+        return np.concatenate(self.poses).astype(float), np.concatenate(self.covs).astype(float)
+
