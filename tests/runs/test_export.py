@@ -23,8 +23,9 @@ from ekfslam_edu.util import atomic
 
 @pytest.fixture(scope="module")
 def short_room(tmp_path_factory):
-    """The room run's first 30 s (12 markers mapped): what the export and its folder rules need to show."""
-    return room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0)
+    """The room run's first 15 s (6 markers mapped, the map's shape defined even with JCBB): what the export,
+    its folder rules and the honesty-by-component keys need to show."""
+    return room_prefix(tmp_path_factory.mktemp("room") / "room", 15.0)
 
 
 @pytest.fixture(scope="module")
