@@ -4,6 +4,7 @@ function, no private name crosses modules, and every module stays small with a s
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -41,6 +42,12 @@ def _imports(tree):
 MODULES = list(_modules())
 
 
+@functools.cache
+def _tree(path: Path) -> ast.Module:
+    """The module's syntax tree, parsed once for all the tests below (none of them changes it)."""
+    return ast.parse(path.read_text(encoding="utf-8"))
+
+
 def _targets(module, names):
     """The modules an import reaches: ``from ekfslam_edu.models import motion`` reaches ``…models.motion``."""
     known = {m for m, _ in MODULES}
@@ -49,7 +56,7 @@ def _targets(module, names):
 
 @pytest.mark.parametrize("module, path", MODULES, ids=[m for m, _ in MODULES])
 def test_imports_run_downward_and_at_module_level(module, path):
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = _tree(path)
     own = _layer(module)
     toplevel = {id(n) for n in tree.body}
     for node, target, names in _imports(tree):
@@ -68,7 +75,7 @@ def test_imports_run_downward_and_at_module_level(module, path):
 def test_no_import_cycle():
     graph = {}
     for module, path in MODULES:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         graph[module] = {t for _, target, names in _imports(tree) for t in _targets(target, names)
                          if t != module and not module.startswith(t + ".")}
     state = {}
@@ -91,14 +98,14 @@ def test_no_import_cycle():
 def test_module_is_small_with_a_short_docstring(module, path):
     text = path.read_text(encoding="utf-8")
     assert text.count("\n") <= MAX_LINES, f"{module}: {text.count(chr(10))} lines (at most {MAX_LINES})"
-    doc = ast.get_docstring(ast.parse(text), clean=False) or ""
+    doc = ast.get_docstring(_tree(path), clean=False) or ""
     assert doc.count("\n") + 1 <= MAX_DOCSTRING_LINES, f"{module}: docstring of {doc.count(chr(10)) + 1} lines"
 
 
 def test_no_private_attribute_of_another_object():
     """No module reaches a private name of another of the package's modules (``module._x``)."""
     for module, path in MODULES:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(path)
         imported = {a.asname or a.name for n, _, _ in _imports(tree) for a in n.names}   # the package's own
         for node in ast.walk(tree):
             if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
