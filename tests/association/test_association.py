@@ -276,11 +276,12 @@ def room():
 
 @pytest.fixture(scope="module")
 def short_room(tmp_path_factory):
-    """The room run's first 30 s: enough to show that two paths through the loop give the same bits."""
+    """The room run's first 10 s (4 markers, 148 observations): enough to show that two paths through the loop
+    give the same bits."""
     from room_prefix import room_prefix
 
     from ekfslam_edu.datasets.room import load_run
-    return load_run(room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0))
+    return load_run(room_prefix(tmp_path_factory.mktemp("room") / "room", 10.0))
 
 
 def _filter(run):

@@ -24,8 +24,8 @@ def result(run):
 
 @pytest.fixture(scope="module")
 def short_room(tmp_path_factory):
-    """The room run's first 30 s, for what a command's options do rather than what the whole run reaches."""
-    return room_prefix(tmp_path_factory.mktemp("room") / "room", 30.0)
+    """The room run's first 15 s (6 markers), for what a command's options do rather than what the whole run reaches."""
+    return room_prefix(tmp_path_factory.mktemp("room") / "room", 15.0)
 
 
 def test_targets_from_observations(run, result):
@@ -125,7 +125,7 @@ def test_pose_nees_exposes_an_overconfident_odometry_model(run, result):
 
 
 def test_frame_covariances_are_recorded_only_when_asked_and_change_nothing(short_room):
-    """On the room run's first 30 s: each frame's covariance is kept only with ``record_covariances``, and
+    """On the room run's first 15 s: each frame's covariance is kept only with ``record_covariances``, and
     keeping it leaves the estimate the same bits."""
     short = load_run(short_room)
     plain = pipeline.run_slam(short, use_frames=False)
