@@ -10,8 +10,8 @@ from ekfslam_edu.vision.camera import Camera, Observation
 
 
 @pytest.fixture(scope="module")
-def run():
-    return load_run()
+def run(bundled_room):
+    return bundled_room
 
 
 def test_default_run_is_found_next_to_the_package_not_the_cwd(monkeypatch, tmp_path):

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from ekfslam_edu.datasets import simulate
-from ekfslam_edu.datasets.room import load_run
 from ekfslam_edu.models.motion import dead_reckoning
 
 
@@ -20,8 +19,8 @@ def test_different_seeds_give_different_worlds():
     assert any(np.linalg.norm(m0[i] - m1[i]) > 0.1 for i in m0)
 
 
-def test_markers_keep_their_spacing_and_clear_the_path():
-    run = load_run()
+def test_markers_keep_their_spacing_and_clear_the_path(bundled_room):
+    run = bundled_room
     cfg = simulate.SimConfig()
     xy = np.array([run.markers[i] for i in sorted(run.markers)])
     assert 20 <= len(xy) <= 30
@@ -33,8 +32,8 @@ def test_markers_keep_their_spacing_and_clear_the_path():
     assert np.all((xy >= 0) & (xy <= np.array(cfg.room)))
 
 
-def test_bundled_run_drives_laps_and_dead_reckoning_drifts():
-    run = load_run()
+def test_bundled_run_drives_laps_and_dead_reckoning_drifts(bundled_room):
+    run = bundled_room
     assert 120 <= run.duration <= 180
     assert np.allclose(np.diff(run.encoder_t), 0.02, atol=1e-6)
     assert np.allclose(np.diff(run.frame_t), 0.1, atol=1e-6)

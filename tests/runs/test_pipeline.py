@@ -13,13 +13,13 @@ from ekfslam_edu.datasets.room import DEFAULT_RUN, load_run
 
 
 @pytest.fixture(scope="module")
-def run():
-    return load_run()
+def run(bundled_room):
+    return bundled_room
 
 
 @pytest.fixture(scope="module")
-def result(run):
-    return pipeline.run_slam(run, use_frames=False)
+def result(bundled_room_result):
+    return bundled_room_result
 
 
 @pytest.fixture(scope="module")

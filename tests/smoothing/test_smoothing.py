@@ -8,12 +8,10 @@ import pytest
 
 gtsam = pytest.importorskip("gtsam", reason="gtsam has no wheel for this Python: the smoothing chapter is skipped")
 
-from ekfslam_edu.datasets.room import load_run  # noqa: E402
 from ekfslam_edu.filter.slam import EKFSLAM  # noqa: E402
 from ekfslam_edu.models import measurement, motion  # noqa: E402
 from ekfslam_edu.runs.events import FRAME, POSE, PREDICT, room_events  # noqa: E402
 from ekfslam_edu.runs.loop import drive  # noqa: E402
-from ekfslam_edu.runs.pipeline import run_slam  # noqa: E402
 from ekfslam_edu.smoothing import custom, estimators, graph, solve  # noqa: E402
 
 NOISE = {"k": 0.05, "k_r": 0.02, "k_phi": 0.0, "sigma_r_min": 0.01, "sigma_phi_min": 0.02}
@@ -85,9 +83,8 @@ def test_isam2_and_a_long_fixed_lag_agree_with_batch_and_lag_zero_is_a_filter():
 
 
 @pytest.fixture(scope="module")
-def room():
-    run = load_run(None)
-    return run, run_slam(run, use_frames=False)
+def room(bundled_room, bundled_room_result):
+    return bundled_room, bundled_room_result
 
 
 def _landmark_rmse(lms, truth):
