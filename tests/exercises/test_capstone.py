@@ -4,6 +4,8 @@ The learner's pieces and class below are the notebook's solution; the wrong filt
 it each, and the check must name the step where it first matters, the function and the piece.
 """
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -123,6 +125,24 @@ CHECKS = [(ch01_motion.check_odometry_step, my_odometry_step),
 
 
 @pytest.fixture(autouse=True, scope="module")
+def seeded_stream_once():
+    """``capstone.seeded_events`` is deterministic (a seeded drive) and the check builds it on every call: here
+    each seed's stream is built once and every call gets a deep copy of it, the very stream the check would
+    build. The tests of the stream itself build theirs through the same wrapper, once per seed."""
+    real, built = capstone.seeded_events, {}
+
+    def once(*args, **kwargs):
+        key = (args, tuple(sorted(kwargs.items())))
+        if key not in built:
+            built[key] = real(*args, **kwargs)
+        return copy.deepcopy(built[key])
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(capstone, "seeded_events", once)
+        yield
+
+
+@pytest.fixture(autouse=True, scope="module")
 def pieces_checked():
     """Every piece passes its chapter's check first, as in the notebook."""
     for check, piece in CHECKS:
@@ -147,8 +167,11 @@ def seeded_steps():
     return steps
 
 
+STEPS = seeded_steps()                # once, at import: the four step numbers below are read off it
+
+
 def first_step(condition) -> int:
-    return next(k + 1 for k, s in enumerate(seeded_steps()) if condition(*s))
+    return next(k + 1 for k, s in enumerate(STEPS) if condition(*s))
 
 
 FIRST_UPDATE = first_step(lambda kind, *_: kind == "update")
