@@ -7,7 +7,8 @@ call in the same cell). For each exercise a sandbox (:mod:`ekfslam_edu.instructo
 copy of the learner's folder and a copy of the package without that exercise's answers, and runs, of the
 notebook's code cells up to the one defining the function, those that cell needs
 (:mod:`~ekfslam_edu.instructor.needed_cells`; ``spec["cells"] = "all"``: every one); a function still the
-stub is not run. The
+stub is not run. Under ``namespaces`` these sandboxes are forked, one at a time, from one
+:class:`~ekfslam_edu.instructor.sandbox.Zygote` per learner (numpy, IPython, matplotlib imported once). The
 check runs in this process, where no learner code runs: its hidden cases (the checks' seeds salted with
 ``--seed``) go to the learner's function over the wire and plain data comes back
 (:mod:`ekfslam_edu.instructor.wire`). Printed ``✓`` lines in the notebook count for nothing.
@@ -194,7 +195,8 @@ def copy_learner(folder: Path, dest: Path, limit: int = 200 * 2**20) -> None:
             shutil.copyfile(p, dest / rel)
 
 
-def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Path, zygote=None) -> tuple[str, str]:
+def grade_exercise(e: dict, folder: Path, notebook: str, spec: dict, scratch: Path,
+                   zygote: sandbox.Zygote | None = None) -> tuple[str, str]:
     """One exercise in a sandbox of its own: its own copy of the learner's folder, the package without the
     exercise's answers; the check runs here on the plain data that comes back. With ``zygote``
     (:class:`~ekfslam_edu.instructor.sandbox.Zygote`) the sandbox is forked from the learner's, else started."""

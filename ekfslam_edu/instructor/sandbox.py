@@ -12,6 +12,8 @@ the old root (no other learner, no instructor checkout, no hidden case is there)
 when run as root, sets ``no_new_privs`` and the limits (RLIMIT_CPU: SIGKILL at the hard limit, which no
 handler catches; RLIMIT_AS, RLIMIT_NPROC, RLIMIT_FSIZE, no core), then execs the worker. The network is an
 empty namespace. :func:`stop` kills the process group; pid 1 dying ends every process of the namespace.
+:class:`Zygote` (what ``grade`` uses under ``namespaces``) pays the start-up once per learner: its pid 1
+imports the libraries once and forks each exercise into mount and pid namespaces of its own.
 """
 
 from __future__ import annotations

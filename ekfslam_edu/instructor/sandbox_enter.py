@@ -3,7 +3,8 @@
 :mod:`ekfslam_edu.instructor.sandbox` runs this file as a script (``python -B -I …/sandbox_enter.py CONFIG``) under
 ``unshare``, so that pid 1 of the namespaces starts with the standard library only: importing the package (and
 numpy with it) before the worker does would cost every exercise's sandbox its time for nothing. It imports
-nothing of the package; :mod:`~ekfslam_edu.instructor.sandbox` re-exports what it defines.
+nothing of the package; :mod:`~ekfslam_edu.instructor.sandbox` re-exports what it defines. As a learner's
+zygote (:func:`serve`) it imports only third-party libraries, once, and forks each exercise from there.
 """
 
 from __future__ import annotations
