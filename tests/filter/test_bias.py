@@ -206,7 +206,7 @@ def test_make_filter_builds_bias_variants_with_the_public_face(name, mode):
     cfg = {k: PARAMS[k] for k in build.NOISE_KEYS}
     spec = build.FilterSpec.from_mapping(dict(cfg, filter=name, bias=mode, bias_prior_std=PRIOR))
     f = build.make_filter(spec, (0, 0, 0), 0.3)
-    drive([f], seed=14, steps=200, n_landmarks=8)
+    drive([f], seed=14, steps=50, n_landmarks=8)                # all 8 mapped by then, 150 updates
     assert f.n_landmarks == len(f.landmark_ids) == len(f.landmarks) == 8
     assert f.state_dim == 7 + 16 and f.bias_cov.shape == (4, 4)
     assert all(f.index(m) >= 7 for m in f.landmark_ids)         # the block's own rows 3-6 come first
