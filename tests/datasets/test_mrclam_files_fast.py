@@ -21,8 +21,11 @@ def same_table(a: dict, b: dict) -> None:
                                       b[k].view(np.uint64) if b[k].dtype == float else b[k], err_msg=k)
 
 
+# The two long tables (robot 1's odometry and Vicon truth, about 50 000 rows each) are slow-marked: the quick loop
+# reads their first 2000 lines both ways (robot 2's, tests/runs/test_bench.py) and the three short tables whole.
 @pytest.mark.parametrize("stem, columns, integer", [
-    ("Robot1_Odometry", ("t", "v", "omega"), ()), ("Robot1_Groundtruth", ("t", "x", "y", "theta"), ()),
+    pytest.param("Robot1_Odometry", ("t", "v", "omega"), (), marks=pytest.mark.slow),
+    pytest.param("Robot1_Groundtruth", ("t", "x", "y", "theta"), (), marks=pytest.mark.slow),
     ("Robot1_Measurement", COLUMNS, INTEGER), ("Barcodes", ("subject", "barcode"), ("subject", "barcode")),
     ("Landmark_Groundtruth", ("subject", "x", "y", "x_std", "y_std"), ("subject",))])
 def test_the_bundled_files_read_column_wise_are_the_cell_by_cell_tables(stem, columns, integer):
