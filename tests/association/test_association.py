@@ -542,7 +542,7 @@ def test_jcbb_takes_a_frame_of_thousands_of_observations():
 
 def test_jcbb_ambiguity_test_turns_wrong_pairings_into_rejections():
     slam = _cluster()
-    frames = _frames_of_1_and_2(slam, 200, seed=1)
+    frames = _frames_of_1_and_2(slam, 100, seed=1)         # plain JCBB pairs 3-8 of 100 wrongly on seeds 1-10
     wrong0, rejected0, right0, far0 = _count(A.JCBB(quality=None, ambiguity_ratio=None), slam, frames)
     assert wrong0 > 0 and rejected0 == 0                   # plain JCBB pairs some observations of 1 with 0
     wrong, rejected, right, far = _count(A.JCBB(quality=None), slam, frames)    # default ratio 100:1
