@@ -4,8 +4,10 @@ values, MR.CLAM's time stamps are its own Unix seconds, and the folder follows t
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -80,8 +82,30 @@ def test_the_export_reads_back_as_the_filter_s_estimate(room, tmp_path):
     assert P.shape == (2 * len(ids), 2 * len(ids))
 
 
+def mrclam_prefix(dest, robot, seconds):
+    """The bundled MR.CLAM folder with robot ``robot``'s three tables cut to their first ``seconds`` (plain
+    ``.dat``; the other robots left out)."""
+    dest.mkdir()
+    for path in mrclam.DEFAULT_DATASET.iterdir():
+        if not path.name.startswith("Robot"):
+            shutil.copyfile(path, dest / path.name)
+        elif path.name.startswith(f"Robot{robot}_"):
+            kept, t0 = [], None
+            with gzip.open(path, "rt", encoding="ascii") as f:
+                for line in f:
+                    if line.strip() and not line.startswith("#"):
+                        t = float(line.split()[0])
+                        t0 = t if t0 is None else t0
+                        if t > t0 + seconds:
+                            break
+                    kept.append(line)
+            (dest / path.name.removesuffix(".gz")).write_text("".join(kept), encoding="ascii")
+    return dest
+
+
 def test_mrclam_time_stamps_are_the_dataset_s_unix_seconds(tmp_path):
-    robot = mrclam.load_robot(robot=2)
+    """On robot 2's first 60 s (its calibrated span starts 14 s in; the run takes 30 s of it)."""
+    robot = mrclam.load_robot(mrclam_prefix(tmp_path / "mrclam", 2, 60.0), robot=2)
     noise = mrclam_run.load_noise()
     cal = mrclam_run.calibrate(robot, noise)
     stream = cal.events(t_end=cal.span[0] + 30.0)
