@@ -3,6 +3,7 @@
 import math
 
 import pytest
+from mrclam_prefix import mrclam_prefix
 
 from ekfslam_edu.datasets import mrclam
 from ekfslam_edu.evaluation.structured_fit import RECOVERY, fit_structured, leave_one_robot_out
@@ -10,10 +11,10 @@ from ekfslam_edu.models.coloured_noise import ColouredRangeBearing
 from ekfslam_edu.models.odometry_noise import ForwardHeading
 
 
-def test_bad_input():
+def test_bad_input(tmp_path):
     with pytest.raises(ValueError, match="no robots"):
         fit_structured({})
-    rb = mrclam.load_robot(None, 1)
+    rb = mrclam.load_robot(mrclam_prefix(tmp_path / "mrclam", 1, 60.0), 1)       # a robot's first minute will do
     with pytest.raises(ValueError, match="raw robots"):
         fit_structured({1: rb.calibrated(latency_s=0.1)})
     with pytest.raises(ValueError, match="at least two"):

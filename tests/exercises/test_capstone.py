@@ -232,8 +232,8 @@ def test_the_joseph_form_passes_too(capsys):
     assert ch14_capstone.check_capstone(Joseph)
 
 
-def test_the_learners_filter_agrees_with_the_package_on_the_room_run_start():
-    run = capstone.room_stream()
+def test_the_learners_filter_agrees_with_the_package_on_the_room_run_start(bundled_room):
+    run = capstone.room_stream(bundled_room)
     run.events = run.events[:3000]
     sb = ch14_capstone.side_by_side(MyEKFSLAM, run)
     assert sb.steps > 1000 and sb.largest_gap <= 1 and len(sb.package.landmark_ids) >= 5

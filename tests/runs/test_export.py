@@ -4,14 +4,13 @@ values, MR.CLAM's time stamps are its own Unix seconds, and the folder follows t
 
 from __future__ import annotations
 
-import gzip
 import json
 import math
-import shutil
 
 import numpy as np
 import pytest
 from command_checking import command_fails, tree
+from mrclam_prefix import mrclam_prefix
 from room_prefix import room_prefix
 
 from ekfslam_edu.__main__ import main
@@ -80,27 +79,6 @@ def test_the_export_reads_back_as_the_filter_s_estimate(room, tmp_path):
     np.testing.assert_array_equal(lms, np.array([slam.landmarks[i] for i in ids]))
     np.testing.assert_array_equal(P, slam.cov[np.ix_(rows, rows)])
     assert P.shape == (2 * len(ids), 2 * len(ids))
-
-
-def mrclam_prefix(dest, robot, seconds):
-    """The bundled MR.CLAM folder with robot ``robot``'s three tables cut to their first ``seconds`` (plain
-    ``.dat``; the other robots left out)."""
-    dest.mkdir()
-    for path in mrclam.DEFAULT_DATASET.iterdir():
-        if not path.name.startswith("Robot"):
-            shutil.copyfile(path, dest / path.name)
-        elif path.name.startswith(f"Robot{robot}_"):
-            kept, t0 = [], None
-            with gzip.open(path, "rt", encoding="ascii") as f:
-                for line in f:
-                    if line.strip() and not line.startswith("#"):
-                        t = float(line.split()[0])
-                        t0 = t if t0 is None else t0
-                        if t > t0 + seconds:
-                            break
-                    kept.append(line)
-            (dest / path.name.removesuffix(".gz")).write_text("".join(kept), encoding="ascii")
-    return dest
 
 
 def test_mrclam_time_stamps_are_the_dataset_s_unix_seconds(tmp_path):
