@@ -19,6 +19,7 @@ import shutil
 import socket
 import sys
 import time
+import traceback
 from pathlib import Path
 
 NOBODY = 65534
@@ -44,6 +45,7 @@ def _mount(source, target, fstype=None, flags=0, data=None):
 
 
 MS_RDONLY, MS_NOSUID, MS_NODEV, MS_REMOUNT, MS_BIND, MS_REC, MS_PRIVATE = 1, 2, 4, 32, 4096, 16384, 1 << 18
+MS_MOVE = 8192
 
 
 def _bind(source: Path, root: Path, at: str, writable: bool = False):
@@ -103,6 +105,8 @@ def _build_root(config: dict, zygote: bool) -> None:
     os.chdir("/")
     _umount("/old")
     os.rmdir("/old")
+    for fs in ("/", "/dev"):        # read-only: no note left for the next exercise (in a user namespace the
+        _mount(None, fs, None, MS_BIND | MS_REMOUNT | MS_RDONLY | MS_NOSUID | MS_NODEV)    # learner owns them)
 
 
 def _umount(path: str) -> None:
@@ -151,7 +155,7 @@ def sandbox_environment(package: str) -> dict:
 #: what every exercise's worker imports anyway (none of it the package): imported once per learner
 PRELOAD = ("numpy", "IPython.core.interactiveshell", "IPython.core.inputtransformer2", "matplotlib.pyplot",
            "scipy.linalg", "scipy.optimize", "scipy.stats", "scipy.spatial.transform", "cv2")
-CLONE_NEWNS, CLONE_NEWPID = 0x00020000, 0x20000000
+CLONE_NEWNS, CLONE_NEWPID, CLONE_NEWIPC = 0x00020000, 0x20000000, 0x08000000
 
 
 def serve(config: dict) -> None:
@@ -202,6 +206,8 @@ def _fork_exercise(config, request, fds, control):
             control.close()
             os.close(r)
             _exercise(config, request, fds, w)
+        except BaseException:
+            traceback.print_exc()                  # to the zygote's stderr (the grader's /dev/null; a debugger's)
         finally:
             os._exit(111)
     os.close(w)
@@ -219,10 +225,11 @@ def _fork_exercise(config, request, fds, control):
 
 
 def _exercise(config, request, fds, pid_pipe):
-    """Trusted: new mount and pid namespaces; this exercise's package copy (read-only) and learner folder
-    bound, a fresh ``/tmp``; the zygote's ``/x``, ``/proc`` and ``/tmp`` detached, so nothing of another
-    exercise is reachable; then fork the worker, pid 1 of the new pid namespace, and wait for it."""
-    if _libc.unshare(CLONE_NEWNS | CLONE_NEWPID) != 0:
+    """Trusted: new mount, pid and IPC namespaces; this exercise's package copy (read-only) and learner folder
+    bound, a fresh ``/tmp``; the zygote's ``/x`` and ``/tmp`` (and in the worker ``/proc``) detached, so
+    nothing of another exercise is reachable; then fork the worker, pid 1 of the new pid namespace, and
+    wait for it."""
+    if _libc.unshare(CLONE_NEWNS | CLONE_NEWPID | CLONE_NEWIPC) != 0:       # IPC: no shared memory left over
         raise OSError(ctypes.get_errno(), "unshare")
     _mount(None, "/", None, MS_REC | MS_PRIVATE)
     here = Path("/x") / request["id"]
@@ -230,7 +237,7 @@ def _exercise(config, request, fds, pid_pipe):
                                  (here / "learner", "/home/learner", True)):
         _bind(source, Path("/"), at, writable)
     fonts = {p.name: p.read_bytes() for p in Path("/tmp").glob("fontlist-*.json")}
-    for path in ("/x", "/tmp", "/proc"):
+    for path in ("/x", "/tmp"):
         _umount(path)
     _mount("tmpfs", "/tmp", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
     for name, data in fonts.items():
@@ -239,6 +246,8 @@ def _exercise(config, request, fds, pid_pipe):
     if worker == 0:
         try:
             _worker(config, request, fds)
+        except BaseException:
+            traceback.print_exc()
         finally:
             os._exit(112)
     os.write(pid_pipe, worker.to_bytes(8, "little"))
@@ -251,7 +260,13 @@ def _worker(config, request, fds):
     """pid 1 of the exercise's pid namespace: its own ``/proc``, the learner's uid (or no capability left),
     the sandbox's environment, then the worker module from this exercise's package copy."""
     rfd, wfd = fds
-    _mount("proc", "/proc", "proc", MS_NOSUID | MS_NODEV)
+    # the new /proc mounted while the zygote's is still there (a user namespace allows no proc mount that
+    # reveals more than one already visible), then moved over it once the zygote's is detached
+    os.mkdir("/tmp/.proc")
+    _mount("proc", "/tmp/.proc", "proc", MS_NOSUID | MS_NODEV)
+    _umount("/proc")
+    _mount("/tmp/.proc", "/proc", None, MS_MOVE)
+    os.rmdir("/tmp/.proc")
     for fd in range(3, 1024):                      # only the wire crosses into the learner's process
         if fd not in (rfd, wfd):
             try:

@@ -20,7 +20,10 @@ import os, time, numpy
 def probe():
     open("/tmp/left-by-one", "w").write("x")
     open("/home/learner/left-by-one", "w").write("x")
+    for shared in ("/left-by-one", "/pkg/left-by-one", "/dev/left-by-one", "/home/left-by-one"):
+        attempt(lambda: open(shared, "w").write("x"))       # (the root and /dev are the learner's zygote's)
     numpy.left_by_one = True
+    __import__("ctypes").CDLL(None).shmget(2501, 4096, 0o1000 | 0o666)    # System V shared memory, IPC_CREAT
     os.environ["LEFT_BY_ONE"] = "1"
     kid = os.fork()
     if kid == 0:                       # a daemon, in a session of its own: it must not see exercise two
@@ -39,7 +42,10 @@ import numpy as np
 from ekfslam_edu.models import measurement
 def probe():
     return {"tmp": os.path.exists("/tmp/left-by-one"), "home": os.path.exists("/home/learner/left-by-one"),
+            "shared": [p for p in ("/left-by-one", "/pkg/left-by-one", "/dev/left-by-one", "/home/left-by-one")
+                       if os.path.exists(p)],
             "memory": hasattr(numpy, "left_by_one"), "environment": "LEFT_BY_ONE" in os.environ,
+            "shared memory": __import__("ctypes").CDLL(None).shmget(2501, 0, 0) != -1,
             "processes": sorted(int(p) for p in os.listdir("/proc") if p.isdigit()),
             "exercises": attempt(os.listdir, "/x"), "observe": attempt(measurement.observe, np.zeros(3), np.ones(2)),
             "package": sorted({os.path.dirname(m.__file__).split("/ekfslam_edu")[0]
@@ -80,7 +86,7 @@ def test_a_second_exercise_sees_nothing_of_the_first_and_its_processes_are_gone_
         second.stop(keep_zygote=True)
     finally:
         zygote.close()
-    assert not (out["tmp"] or out["home"] or out["memory"] or out["environment"]), out
+    assert not any(out[k] for k in ("tmp", "home", "shared", "memory", "environment", "shared memory")), out
     assert out["processes"] == [1]
     assert out["exercises"] in (("done", "[]"), ("refused", "FileNotFoundError"))   # no other exercise's folder
     assert out["observe"][0] == "done"                      # the second exercise's copy, which has observe
