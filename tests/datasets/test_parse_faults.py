@@ -5,6 +5,8 @@ refused up front naming file and row — the bad-value policy of ``data/README.m
 
 import gzip
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,10 +25,9 @@ def _write(path, rows):
         f.write(text)
 
 
-def mrclam_folder(tmp_path):
+def make_mrclam_folder(d):
     """A small MR.CLAM folder: robot 1 drives a circle for 20 s and sees 3 landmarks."""
     rng = np.random.default_rng(0)
-    d = tmp_path / "mr"
     d.mkdir()
     (d / "Barcodes.dat").write_text("# subject barcode\n1 5\n2 14\n6 63\n7 81\n8 7\n")
     (d / "Landmark_Groundtruth.dat").write_text("# s x y sx sy\n6 2.0 0.0 0.0001 0.0001\n"
@@ -41,6 +42,17 @@ def mrclam_folder(tmp_path):
                                                f"{1.0 + rng.uniform():.3f}", f"{rng.uniform(-0.5, 0.5):.3f}")
                                               for k in range(36)])
     return d
+
+
+@pytest.fixture(scope="module")
+def mrclam_template(tmp_path_factory):
+    return make_mrclam_folder(tmp_path_factory.mktemp("template") / "mr")
+
+
+@pytest.fixture
+def mrclam_folder(tmp_path, mrclam_template):
+    """A fresh copy of the small MR.CLAM folder in ``tmp_path`` (written once per module), for a test to corrupt."""
+    return Path(shutil.copytree(mrclam_template, tmp_path / "mr"))
 
 
 def corrupt(path, row, col, value):
@@ -71,8 +83,8 @@ def corrupt(path, row, col, value):
     ("Robot1_Measurement.dat.gz", 4, 3, "0x1p3", "is not a number"),
 ])
 @pytest.mark.parametrize("command", ["run", "fit-noise"])
-def test_mrclam_bad_numbers_name_file_and_row(tmp_path, capfd, name, row, col, value, what, command):
-    d = mrclam_folder(tmp_path)
+def test_mrclam_bad_numbers_name_file_and_row(tmp_path, capfd, mrclam_folder, name, row, col, value, what, command):
+    d = mrclam_folder
     p = corrupt(d / name, row, col, value)
     before = tree(tmp_path)
     argv = [command, d, "--robot", "1"] + (["--out", tmp_path / "figs", "--no-progress"] if command == "run"
@@ -81,8 +93,8 @@ def test_mrclam_bad_numbers_name_file_and_row(tmp_path, capfd, name, row, col, v
     assert tree(tmp_path) == before
 
 
-def test_a_clean_mrclam_folder_is_accepted(tmp_path):
-    rb = mrclam.load_robot(mrclam_folder(tmp_path), 1)
+def test_a_clean_mrclam_folder_is_accepted(mrclam_folder):
+    rb = mrclam.load_robot(mrclam_folder, 1)
     assert rb.meas_t.size == 36 and rb.truth.shape[1] == 3
 
 
