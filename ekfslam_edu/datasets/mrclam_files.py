@@ -120,28 +120,28 @@ def _read_plain(text: str, columns: tuple, integer: frozenset, bounds: dict):
     The values are Python's ``float``/``int`` of the same cells, so the table is the one the cell by cell
     reading makes; anything else goes that way, which names the first bad cell.
     """
-    rows, lines = [], []
-    for line_no, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if s and not s.startswith("#"):
-            rows.append(s)
-            lines.append(line_no)
+    stripped = [line.strip() for line in text.splitlines()]
+    lines = [n for n, s in enumerate(stripped, start=1) if s and s[0] != "#"]
+    rows = [stripped[n - 1] for n in lines]
     pattern = _row_pattern(columns, integer)
     if not rows or not all(map(pattern.fullmatch, rows)):
         return None
-    cells = " ".join(rows).split()
+    joined = " ".join(rows)
+    cells = joined.split()
     ncol = len(columns)
     if len(cells) != ncol * len(rows):
         return None
+    # the real columns parsed in C: the same correctly rounded doubles as Python's float of each cell
+    reals = np.fromstring(joined, sep=" ").reshape(len(rows), ncol) if len(integer) < ncol else None
     out = {}
     for j, c in enumerate(columns):
-        col = cells[j::ncol]
         if c in integer:
+            col = cells[j::ncol]
             if max(map(len, col)) > 18:
                 return None
             a = np.array(list(map(int, col)), dtype=np.int64)
         else:
-            a = np.array(list(map(float, col)), dtype=float)
+            a = np.ascontiguousarray(reals[:, j])
             if not np.all(np.isfinite(a)):
                 return None
         lo, hi, _ = bounds.get(c, (None, None, ""))
