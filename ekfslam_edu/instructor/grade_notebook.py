@@ -263,10 +263,16 @@ def grade_learner(spec: dict) -> list[dict]:
                 elif e["function"] in stubs:
                     got = ("not solved", f"not solved yet — {e['function']} still raises NotImplementedError")
                 else:
-                    if spec["isolation"] == "namespaces" and spec.get("zygote", True) \
-                            and (zygote is None or not zygote.alive()):
-                        zygote = sandbox.Zygote(Path(tmp) / f"zygote-{len(rows)}")   # only for a learner who
-                        stack.callback(zygote.close)                                    # has something to run
+                    try:
+                        if spec["isolation"] == "namespaces" and spec.get("zygote", True) \
+                                and (zygote is None or not zygote.alive()):
+                            zygote = sandbox.Zygote(Path(tmp) / f"zygote-{len(rows)}")   # only for a learner
+                            stack.callback(zygote.close)                                    # with code to run
+                    except OSError as exc:
+                        why = " ".join(str(exc).split())[:200]
+                        rows.append({"notebook": item["name"], "exercise": e["exercise"], "status": "error",
+                                     "detail": f"the sandbox could not be started: {why}"})
+                        continue
                     try:
                         with tempfile.TemporaryDirectory(prefix="grade-") as scratch:
                             got = grade_exercise(e, path.parent, path.name, spec, Path(scratch), zygote)

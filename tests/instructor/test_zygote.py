@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from ekfslam_edu.instructor import sandbox
+from ekfslam_edu.instructor import grade_notebook, sandbox
 
-from tests.instructor.test_sandbox import ATTEMPT, LEVEL, Probe
+from tests.instructor.test_sandbox import ATTEMPT, CHECK, IMPORTS, LEVEL, Probe, write_nb
 
 pytestmark = pytest.mark.skipif(LEVEL != "namespaces", reason="this machine cannot make Linux namespaces")
 
@@ -110,3 +110,18 @@ def test_closing_the_zygote_ends_every_process_of_the_learner(tmp_path):
     zygote.close()                                          # without ending the exercise first
     assert not _descendants(pid)
     assert not os.path.exists(f"/proc/{pid}")
+
+
+def test_a_zygote_that_cannot_start_costs_each_exercise_an_error_row_not_the_learner(tmp_path, monkeypatch):
+    folder = tmp_path / "learner"
+    write_nb(folder / "04_a.ipynb", IMPORTS, "def my_observe(pose, landmark):\n    return 1" + CHECK)
+
+    def cannot(self, scratch):
+        raise OSError("unshare: no such file")
+    monkeypatch.setattr(sandbox.Zygote, "__init__", cannot)
+    exercise = {"function": "my_observe", "module": "ch04_update", "check": "check_observe", "exercise": "observe"}
+    spec = {"notebooks": [{"name": "04_a.ipynb", "path": str(folder / "04_a.ipynb"), "exercises": [exercise]}] * 2,
+            "timeout": 30, "seed": 1, "isolation": "namespaces"}
+    rows = grade_notebook.grade_learner(spec)
+    assert [r["status"] for r in rows] == ["error", "error"]
+    assert all(r["detail"] == "the sandbox could not be started: unshare: no such file" for r in rows)
