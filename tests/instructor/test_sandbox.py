@@ -25,14 +25,33 @@ def write_nb(path, *sources):
     path.write_text(json.dumps({"nbformat": 4, "nbformat_minor": 5, "metadata": {}, "cells": cells}), encoding="utf-8")
 
 
+_SHARED: dict = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_zygote_per_module(tmp_path_factory):
+    """The probes of a module share one learner's zygote (each its own exercise, as ``grade`` runs them)."""
+    _SHARED["scratch"] = tmp_path_factory.mktemp("zygote")
+    yield
+    if _SHARED.get("zygote") is not None:
+        _SHARED.pop("zygote").close()
+
+
+def _shared_zygote() -> sandbox.Zygote:
+    z = _SHARED.get("zygote")
+    if z is None or not z.alive():
+        z = _SHARED["zygote"] = sandbox.Zygote(_SHARED["scratch"] / f"z{len(list(_SHARED['scratch'].iterdir()))}")
+    return z
+
+
 class Probe:
     """A notebook defining ``probe`` run in a sandbox for exercise ``observe``; ``call`` asks it over the wire.
-    Under ``namespaces`` the sandbox is forked from a learner's zygote, as ``grade`` runs it."""
+    Under ``namespaces`` the sandbox is forked from a learner's zygote (the module's), as ``grade`` runs it."""
 
     def __init__(self, tmp_path, source, limits=None, level=LEVEL, exercise="observe", zygote=None):
         self.scratch = tmp_path / "scratch"
         self.scratch.mkdir(parents=True, exist_ok=True)
-        self.zygote = zygote if zygote is not None or level != "namespaces" else sandbox.Zygote(self.scratch / "z")
+        self.zygote = zygote if zygote is not None or level != "namespaces" else _shared_zygote()
         here = self.zygote.folder() if self.zygote is not None else self.scratch
         learner = here / "learner"
         write_nb(learner / "nb.ipynb", textwrap.dedent(source))
@@ -59,7 +78,7 @@ class Probe:
             sandbox.stop(self.proc)
             return
         self.zygote.end()
-        if not keep_zygote:
+        if not keep_zygote and self.zygote is not _SHARED.get("zygote"):
             self.zygote.close()
 
 

@@ -94,7 +94,7 @@ def test_a_second_exercise_sees_nothing_of_the_first_and_its_processes_are_gone_
 
 
 def test_the_first_exercise_has_its_own_copy_without_its_answer(tmp_path):
-    p = Probe(tmp_path, SECOND, exercise="observe")
+    p = Probe(tmp_path, SECOND, exercise="observe", zygote=sandbox.Zygote(tmp_path / "z"))
     try:
         out = p.call()
     finally:
