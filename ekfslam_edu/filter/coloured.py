@@ -70,8 +70,6 @@ class ColouredEKFSLAM(EKFSLAM):
             for d in dt:                  # one addition per step, as predict makes them
                 self.time += d
 
-    _predict_on_floats = predict
-
     def _bring_forward(self, marker_id: int) -> None:
         dt = self.time - self._used[marker_id]
         if dt <= 0:

@@ -80,6 +80,13 @@ def run_steps(pose: Sequence[float], p: Block, ds_l: Sequence[float], ds_r: Sequ
     return len(ds_l), (x, y, th), p, pending
 
 
+def _stepped_with_predict(cls: type) -> bool:
+    """Whether the class whose ``predict`` is in effect also wrote the float run's ``_stepped`` hook: a subclass
+    with a ``predict`` of its own and no hook (a learner's) is stepped through its ``predict``."""
+    owner = next((klass for klass in cls.__mro__ if "predict" in vars(klass)), None)
+    return owner is not None and "_stepped" in vars(owner)
+
+
 class Prediction(StateStore):
     """The filter's prediction (eq. 5-8) over its state store; :class:`~ekfslam_edu.filter.slam.EKFSLAM` adds the
     update and the augmentation. Needs ``wheelbase``, ``odometry``, ``linearisation`` and ``bias_block``."""
@@ -142,7 +149,7 @@ class Prediction(StateStore):
             raise ValueError(f"predict_steps: ds_l, ds_r and dt must have one entry per step, got "
                              f"{ds_l.size}, {ds_r.size} and {'None' if dts is None else dts.size}")
         poses, covs = [tuple(self._mu[:3].tolist())], [tuple(self._P[:3, :3].ravel().tolist())]
-        on_floats = (type(self).predict is type(self)._predict_on_floats and hasattr(self.odometry, "cov_steps")
+        on_floats = (_stepped_with_predict(type(self)) and hasattr(self.odometry, "cov_steps")
                      and numerics.all_finite(ds_l, ds_r)
                      and not (self.bias_block is not None and self.bias_block.has_wheels)
                      and (dts is None or (numerics.all_finite(dts) and not (dts < 0).any())))
@@ -175,6 +182,5 @@ class Prediction(StateStore):
         return stop
 
     def _stepped(self, dt: list | None) -> None:
-        """The float run did these steps (their ``dt``): what a subclass's :meth:`predict` adds, it adds here."""
-
-    _predict_on_floats = predict      # predict_steps runs on floats only under this predict (a subclass's own: step by step)
+        """The float run did these steps (their ``dt``): what a subclass's :meth:`predict` adds, it adds here
+        (a class that defines ``predict`` defines ``_stepped`` beside it, or its steps go through its ``predict``)."""
