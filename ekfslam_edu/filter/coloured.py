@@ -78,7 +78,9 @@ class ColouredEKFSLAM(EKFSLAM):
         phi = self.coloured.transition(dt)
         P[j:j + 2, :n] *= phi[:, None]
         P[:n, j:j + 2] *= phi[None, :]
-        P[j:j + 2, j:j + 2] += np.diag(np.diag(self._prior[marker_id]) * (1.0 - phi * phi))
+        prior = self._prior[marker_id]
+        P[j, j] += prior[0, 0] * (1.0 - phi[0] * phi[0])
+        P[j + 1, j + 1] += prior[1, 1] * (1.0 - phi[1] * phi[1])
         self._mu[j:j + 2] *= phi
         self._used[marker_id] = self.time
 

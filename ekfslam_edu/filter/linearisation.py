@@ -135,7 +135,8 @@ class RightInvariant(Standard):
         u = np.zeros(n)                                        # M = I + u e_θᵀ, u = J (q⁺ − q⁻)
         u[rows[0::2]], u[rows[1::2]] = qy - new_y, new_x - qx
         v = P[2, :n] + (0.5 * P[2, 2]) * u                     # M Σ Mᵀ = Σ + u vᵀ + v uᵀ, exactly symmetric
-        P[:n, :n] += np.outer(u, v) + np.outer(v, u)
+        uv = u[:, None] * v                                    # v uᵀ is its transpose, product for product
+        P[:n, :n] += uv + uv.T
 
 
 def anchor(X: ArrayLike, skip: int = 0) -> np.ndarray:

@@ -195,7 +195,7 @@ def figure_png(result: RunResult) -> io.BytesIO:
     FigureCanvasAgg(fig)
     plot_result(result, ax=fig.add_subplot())
     png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=120)
+    fig.savefig(png, format="png", dpi=120, pil_kwargs={"compress_level": 1})   # the same pixels, encoded faster
     return png
 
 
