@@ -75,7 +75,7 @@ def _build_root(config: dict, zygote: bool) -> None:
             _bind(p, root, system)
     if zygote:
         _bind(Path(config["exercises"]), root, "/x", writable=True)     # detached by each exercise (_exercise)
-        for mountpoint in ("pkg/ekfslam_edu", "home/learner"):
+        for mountpoint in ("pkg/ekfslam_edu", "home/learner", "stage"):     # stage: where each builds its /tmp
             (root / mountpoint).mkdir(parents=True)
         data = config.get("data")
     else:
@@ -236,12 +236,17 @@ def _exercise(config, request, fds, pid_pipe):
     for source, at, writable in ((here / "pkg" / "ekfslam_edu", "/pkg/ekfslam_edu", False),
                                  (here / "learner", "/home/learner", True)):
         _bind(source, Path("/"), at, writable)
-    fonts = {p.name: p.read_bytes() for p in Path("/tmp").glob("fontlist-*.json")}
+    # the fresh /tmp is built at /stage and moved into place: a Python under /tmp (a CI clone's venv), bound
+    # into it while the zygote's /tmp is still there, stays importable
+    _mount("tmpfs", "/stage", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
+    for font in Path("/tmp").glob("fontlist-*.json"):
+        Path("/stage", font.name).write_bytes(font.read_bytes())
+    for prefix in sorted({sys.base_prefix, sys.prefix}):
+        if prefix.startswith("/tmp/"):
+            _bind(Path(prefix), Path("/stage"), prefix[len("/tmp/"):])
     for path in ("/x", "/tmp"):
         _umount(path)
-    _mount("tmpfs", "/tmp", "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
-    for name, data in fonts.items():
-        Path("/tmp", name).write_bytes(data)
+    _mount("/stage", "/tmp", None, MS_MOVE)
     worker = os.fork()
     if worker == 0:
         try:
