@@ -46,6 +46,7 @@ def _mount(source, target, fstype=None, flags=0, data=None):
 
 MS_RDONLY, MS_NOSUID, MS_NODEV, MS_REMOUNT, MS_BIND, MS_REC, MS_PRIVATE = 1, 2, 4, 32, 4096, 16384, 1 << 18
 MS_MOVE = 8192
+LEARNER_HOME = "/home/learner"    # the learner's folder inside the sandbox: HOME and the working directory
 
 
 def _bind(source: Path, root: Path, at: str, writable: bool = False):
@@ -75,13 +76,13 @@ def _build_root(config: dict, zygote: bool) -> None:
             _bind(p, root, system)
     if zygote:
         _bind(Path(config["exercises"]), root, "/x", writable=True)     # detached by each exercise (_exercise)
-        for mountpoint in ("pkg/ekfslam_edu", "home/learner", "stage"):     # stage: where each builds its /tmp
+        for mountpoint in ("pkg/ekfslam_edu", LEARNER_HOME.lstrip("/"), "stage"):     # stage: each builds its /tmp there
             (root / mountpoint).mkdir(parents=True)
         data = config.get("data")
     else:
         _bind(Path(config["package"]) / "ekfslam_edu", root, "/pkg/ekfslam_edu")
         data = Path(config["package"]) / "data"
-        _bind(Path(config["learner"]), root, "/home/learner", writable=True)
+        _bind(Path(config["learner"]), root, LEARNER_HOME, writable=True)
     if data and Path(data).exists():
         _bind(Path(data).resolve(), root, "/pkg/data")
     for d in ("tmp", "proc", "dev", "old"):
@@ -122,7 +123,7 @@ def enter(config: dict) -> None:
         serve(config)
         return
     _build_root(config, zygote=False)
-    os.chdir("/home/learner")
+    os.chdir(LEARNER_HOME)
     if config["drop"]:
         os.setgroups([])
         os.setgid(NOBODY)
@@ -148,7 +149,7 @@ def set_limits(limits: dict) -> None:
 
 def sandbox_environment(package: str) -> dict:
     keep = {k: os.environ[k] for k in ("LANG", "LC_ALL") if k in os.environ}
-    return {**keep, "PYTHONPATH": package, "HOME": "/home/learner", "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin",
+    return {**keep, "PYTHONPATH": package, "HOME": LEARNER_HOME, "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin",
             "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MPLCONFIGDIR": "/tmp", "IPYTHONDIR": "/tmp/ipython"}
 
 # ------------------------------------------------------------------ the zygote: one learner, many exercises
@@ -234,7 +235,7 @@ def _exercise(config, request, fds, pid_pipe):
     _mount(None, "/", None, MS_REC | MS_PRIVATE)
     here = Path("/x") / request["id"]
     for source, at, writable in ((here / "pkg" / "ekfslam_edu", "/pkg/ekfslam_edu", False),
-                                 (here / "learner", "/home/learner", True)):
+                                 (here / "learner", LEARNER_HOME, True)):
         _bind(source, Path("/"), at, writable)
     # the fresh /tmp is built at /stage and moved into place: a Python under /tmp (a CI clone's venv), bound
     # into it while the zygote's /tmp is still there, stays importable
@@ -278,14 +279,14 @@ def _worker(config, request, fds):
                 os.close(fd)
             except OSError:
                 pass
-    os.chdir("/home/learner")
+    os.chdir(LEARNER_HOME)
     if config["drop"]:
         os.setgroups([])
         os.setgid(NOBODY)
         os.setuid(NOBODY)
     else:
         _drop_capabilities()
-    sys.path[:0] = ["/home/learner", "/pkg"]       # as ``python -m`` with PYTHONPATH=/pkg in /home/learner
+    sys.path[:0] = [LEARNER_HOME, "/pkg"]       # as ``python -m`` with PYTHONPATH=/pkg in the learner's home
     numpy = sys.modules.get("numpy")
     if numpy is not None:
         numpy.random.seed()                        # a fresh global stream, as a fresh interpreter has

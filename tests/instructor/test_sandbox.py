@@ -216,7 +216,7 @@ def probe():
         os.setsid()
         if os.fork() == 0:
             while True:                        # the daemon: keeps writing, holds every inherited fd
-                with open("/home/learner/daemon.log", "a") as f:
+                with open(os.path.join(os.environ["HOME"], "daemon.log"), "a") as f:
                     f.write("x")
                 time.sleep(0.02)
         os._exit(0)
@@ -248,7 +248,7 @@ def probe(what):
     if what == "memory":
         return attempt(lambda: bytearray(3 * 2**30))
     if what == "output":
-        return attempt(lambda: open("/home/learner/big", "wb").write(b"x" * 2**21))
+        return attempt(lambda: open(os.path.join(os.environ["HOME"], "big"), "wb").write(b"x" * 2**21))
     if what == "processes":
         kids = []
         for _ in range(100):

@@ -17,10 +17,12 @@ pytestmark = pytest.mark.skipif(LEVEL != "namespaces", reason="this machine cann
 
 FIRST = ATTEMPT + """
 import os, time, numpy
+HOME = os.environ["HOME"]                 # the learner's folder; its parent is the zygote's shared root
+SHARED = ("/left-by-one", "/pkg/left-by-one", "/dev/left-by-one", os.path.join(os.path.dirname(HOME), "left-by-one"))
 def probe():
     open("/tmp/left-by-one", "w").write("x")
-    open("/home/learner/left-by-one", "w").write("x")
-    for shared in ("/left-by-one", "/pkg/left-by-one", "/dev/left-by-one", "/home/left-by-one"):
+    open(os.path.join(HOME, "left-by-one"), "w").write("x")
+    for shared in SHARED:
         attempt(lambda: open(shared, "w").write("x"))       # (the root and /dev are the learner's zygote's)
     numpy.left_by_one = True
     __import__("ctypes").CDLL(None).shmget(2501, 4096, 0o1000 | 0o666)    # System V shared memory, IPC_CREAT
@@ -40,10 +42,11 @@ SECOND = ATTEMPT + """
 import os, sys, numpy
 import numpy as np
 from ekfslam_edu.models import measurement
+HOME = os.environ["HOME"]
+SHARED = ("/left-by-one", "/pkg/left-by-one", "/dev/left-by-one", os.path.join(os.path.dirname(HOME), "left-by-one"))
 def probe():
-    return {"tmp": os.path.exists("/tmp/left-by-one"), "home": os.path.exists("/home/learner/left-by-one"),
-            "shared": [p for p in ("/left-by-one", "/pkg/left-by-one", "/dev/left-by-one", "/home/left-by-one")
-                       if os.path.exists(p)],
+    return {"tmp": os.path.exists("/tmp/left-by-one"), "home": os.path.exists(os.path.join(HOME, "left-by-one")),
+            "shared": [p for p in SHARED if os.path.exists(p)],
             "memory": hasattr(numpy, "left_by_one"), "environment": "LEFT_BY_ONE" in os.environ,
             "shared memory": __import__("ctypes").CDLL(None).shmget(2501, 0, 0) != -1,
             "processes": sorted(int(p) for p in os.listdir("/proc") if p.isdigit()),
